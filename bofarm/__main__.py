@@ -1,0 +1,3 @@
+from bofarm.cli import main
+
+main()

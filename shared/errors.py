@@ -1,0 +1,89 @@
+"""The one exception tree of bofarm.
+
+Every error the project raises on purpose is a :class:`BofarmError`. Each area has its own
+subclass so callers can catch by area; backend errors (DuckDB, Zenoh, PyBullet) are translated
+once, at the adapter, with ``raise XError(...) from e``. Messages say what is wrong *and* what
+to do about it.
+"""
+
+
+class BofarmError(Exception):
+    """Root of every error bofarm raises on purpose."""
+
+
+# --- configuration and input -------------------------------------------------------------
+class ConfigError(BofarmError):
+    """A configuration or campaign file is invalid."""
+
+
+class SearchSpaceError(ConfigError):
+    """Bad bounds, unknown/missing parameter names, or a point outside the bounds."""
+
+
+class UnknownObjectError(BofarmError):
+    """An object name that neither the catalogue nor the memory knows."""
+
+
+# --- Bayesian optimisation ---------------------------------------------------------------
+class BOError(BofarmError):
+    """Misuse of an optimisation run (ask/tell protocol)."""
+
+
+class InvalidTellError(BOError):
+    """A tell for a point that was never asked, told twice, or with an invalid score."""
+
+
+class RunFinishedError(BOError):
+    """An ask or tell after the run is done or aborted."""
+
+
+# --- simulation / evaluation -------------------------------------------------------------
+class EvaluationError(BofarmError):
+    """An evaluation could not be carried out."""
+
+
+class MeshError(EvaluationError):
+    """A mesh is empty, broken, non-manifold or absurdly scaled."""
+
+
+class EvaluationTimeout(EvaluationError):
+    """An evaluation ran past its time limit."""
+
+
+# --- long-term memory --------------------------------------------------------------------
+class MemoryStoreError(BofarmError):
+    """The DuckDB memory could not be read or written."""
+
+
+class SchemaVersionError(MemoryStoreError):
+    """The memory file has a schema version this code cannot use."""
+
+
+class ReadOnlyQueryError(MemoryStoreError):
+    """A query that is not a single read-only statement."""
+
+
+# --- meta-learning -----------------------------------------------------------------------
+class MetaLearningError(BofarmError):
+    """Bounds reduction or similarity could not be computed."""
+
+
+class InsufficientDataError(MetaLearningError):
+    """Too few iterations (or objects) to compute what was asked."""
+
+
+class SimilarityError(MetaLearningError):
+    """A feature could not be computed (no checkpoint, unsamplable mesh, ...)."""
+
+
+# --- the farm / transport ----------------------------------------------------------------
+class FarmError(BofarmError):
+    """The coordinator/worker farm failed an operation."""
+
+
+class ProtocolError(FarmError):
+    """A malformed, unknown-kind or wrong-version wire message."""
+
+
+class TransportError(FarmError):
+    """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""

@@ -1,0 +1,127 @@
+"""What one evaluation is asked and what it returns, independent of transport and storage.
+
+The worker's evaluators (the PyBullet simulator, an external command, a Python entry point)
+take an :class:`EvalRequest` and return an :class:`EvalOutcome`; the farm carries both over
+Zenoh inside its job/result messages, and the memory stores them as episodic rows.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from enum import Enum
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class SimSettings(BaseModel):
+    """Physics and protocol settings of one simulated evaluation.
+
+    Solver settings shift the score level: pick one setting per campaign, record it with every
+    result (:meth:`fingerprint`), never mix.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    attempts: int = Field(15, ge=1, le=1000, description="grasp attempts per evaluation")
+    n_instances: int = Field(10, ge=1, le=100, description="objects in the heap")
+    dt: float = Field(1.0 / 120.0, gt=0, le=0.05, description="physics time step (s)")
+    solver_iterations: int = Field(10, ge=1, le=500)
+    image_width: int = Field(320, ge=32, le=2048)
+    image_height: int = Field(240, ge=32, le=2048)
+    max_convex_pieces: int = Field(6, ge=1, le=64)
+    time_limit_s: float = Field(120.0, gt=0, description="wall-clock limit of one evaluation")
+
+    def fingerprint(self) -> str:
+        """Short stable hash of every setting, stored with each result."""
+        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+class EvalRequest(BaseModel):
+    """Evaluate ``params`` on ``object_name`` with ``seed``: the unit of work of a worker."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    object_name: str
+    #: content hash of the object's asset bundle (mesh + decomposition); None = built-in lookup.
+    object_hash: str | None = None
+    params: dict[str, float]
+    seed: int = Field(ge=0)
+    settings: SimSettings = SimSettings()
+
+    @field_validator("params")
+    @classmethod
+    def _finite(cls, v: dict[str, float]) -> dict[str, float]:
+        bad = [k for k, x in v.items() if not math.isfinite(x)]
+        if bad:
+            raise ValueError(f"parameters {bad} are not finite numbers")
+        return v
+
+
+class AttemptStatus(str, Enum):
+    """How one grasp attempt ended."""
+
+    DELIVERED = "delivered"  # reached the deposit box: 1
+    DROPPED = "dropped"  # grasped, then slipped/dropped before the box: 0.5
+    MISSED = "missed"  # closed on nothing / lost during lift: 0
+    NO_CANDIDATE = "no_candidate"  # no grasp found (bin shaken afterwards): 0
+    PHYSICS_ERROR = "physics_error"  # blow-up, NaN pose, escape: 0, reason recorded
+
+
+ATTEMPT_VALUE: dict[AttemptStatus, float] = {
+    AttemptStatus.DELIVERED: 1.0,
+    AttemptStatus.DROPPED: 0.5,
+    AttemptStatus.MISSED: 0.0,
+    AttemptStatus.NO_CANDIDATE: 0.0,
+    AttemptStatus.PHYSICS_ERROR: 0.0,
+}
+
+
+class AttemptOutcome(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    index: int = Field(ge=0)
+    status: AttemptStatus
+    reason: str | None = None
+    sim_time_s: float = Field(0.0, ge=0)
+    wall_s: float = Field(0.0, ge=0)
+
+    @property
+    def value(self) -> float:
+        return ATTEMPT_VALUE[self.status]
+
+
+class EvalStatus(str, Enum):
+    OK = "ok"
+    FAILED = "failed"  # evaluation error: reason says why; score is None
+    TIMEOUT = "timeout"  # ran past SimSettings.time_limit_s; score is None
+
+
+class EvalOutcome(BaseModel):
+    """Result of one evaluation. ``score`` is 100 x mean attempt value, in [0, 100]."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    status: EvalStatus
+    score: float | None = Field(None, ge=0.0, le=100.0)
+    attempts: list[AttemptOutcome] = Field(default_factory=list)
+    failure_reason: str | None = None
+    cpu_s: float = Field(0.0, ge=0)
+    wall_s: float = Field(0.0, ge=0)
+    settings_fingerprint: str | None = None
+    evaluator: str = "pybullet"
+
+    @field_validator("score")
+    @classmethod
+    def _finite(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v):
+            raise ValueError(f"score {v} is not a finite number")
+        return v
+
+    @classmethod
+    def from_attempts(cls, attempts: list[AttemptOutcome], **kw: object) -> EvalOutcome:
+        """An OK outcome whose score is 100 x the mean attempt value."""
+        score = 100.0 * sum(a.value for a in attempts) / len(attempts) if attempts else 0.0
+        return cls(status=EvalStatus.OK, score=score, attempts=attempts, **kw)  # type: ignore[arg-type]
