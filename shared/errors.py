@@ -87,3 +87,8 @@ class ProtocolError(FarmError):
 
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
+
+
+class InvalidTransitionError(FarmError):
+    """An event that the run's state machine cannot accept in its current state (a bug or a
+    stale/duplicate message); logged by the service, never silently re-routed."""

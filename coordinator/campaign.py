@@ -1,0 +1,288 @@
+"""Campaign files: what a user queues with ``farm submit`` (YAML or TOML), validated with pydantic.
+
+A campaign optimises target objects under one or more conditions, ``runs`` times each:
+
+- ``none``: plain BO in the default bounds;
+- ``bounds``: BO in the reduced bounds of the most similar known object (Petit et al. 2020);
+- ``seed``: BO in the default bounds whose initial design is seeded with the best parameters of
+  the most similar known object (transfer learning, Petit 2018).
+
+The "most similar known object" is found by the similarity module among the objects that have
+completed runs in the memory, unless the campaign pins it (``source: {target: known}``). Known
+objects listed under ``known`` are optimised by the campaign itself (condition ``none``); with
+``sources_first: true`` the target runs wait until every known run is done.
+
+:func:`parse_campaign` turns text into a :class:`Campaign` and raises :class:`ConfigError` whose
+message names each offending field (``budget.n_init: ...``, ``objects[1]: unknown object 'foo'
+(known: ...)``). :func:`expand_runs` turns a campaign into its :class:`RunSpec` list (pure).
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from collections.abc import Collection
+from enum import Enum
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from shared.errors import ConfigError, UnknownObjectError
+from shared.evaluation import SimSettings
+
+
+class Condition(str, Enum):
+    """How a run uses the long-term memory."""
+
+    NONE = "none"
+    BOUNDS = "bounds"
+    SEED = "seed"
+
+    @property
+    def needs_source(self) -> bool:
+        return self is not Condition.NONE
+
+
+class Budget(BaseModel):
+    """Evaluations of one run: initial design, infill iterations, final repeats of the best point."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    n_init: int = Field(10, ge=2, le=1000)
+    n_infill: int = Field(20, ge=0, le=10_000)
+    n_final: int = Field(5, ge=1, le=1000)
+
+    @property
+    def total(self) -> int:
+        return self.n_init + self.n_infill + self.n_final
+
+
+_NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+
+
+class Campaign(BaseModel):
+    """A campaign file, validated. Field docs are the user documentation (docs/campaigns.md)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.\- ]{1,80}$", description="a label for humans")
+    objects: list[str] = Field(min_length=1, description="target objects to optimise")
+    known: list[str] = Field(default_factory=list, description="known objects this campaign optimises itself")
+    runs: int = Field(1, ge=1, le=1000, description="runs per target object and condition")
+    known_runs: int | None = Field(None, ge=1, le=1000, description="runs per known object (default: runs)")
+    conditions: list[Condition] = Field(default_factory=lambda: [Condition.NONE], min_length=1)
+    source: dict[str, str] = Field(default_factory=dict, description="pinned similar object per target")
+    sources_first: bool = Field(False, description="targets wait until every known run is done")
+    budget: Budget = Budget()
+    attempts: int = Field(15, ge=1, le=1000, description="grasp attempts per evaluation")
+    sim: SimSettings = SimSettings()
+    seed: int = Field(0, ge=0, lt=2**32, description="campaign seed: every run and evaluation seed derives from it")
+    priority: int = Field(0, ge=-1000, le=1000, description="higher runs first")
+    batch_size: int = Field(1, ge=1, le=64, description="infill points asked at once per run (q)")
+    bo: dict[str, Any] = Field(default_factory=dict, description="BOConfig overrides (coordinator.bo.BOConfig)")
+
+    @field_validator("objects", "known")
+    @classmethod
+    def _names(cls, v: list[str]) -> list[str]:
+        for i, name in enumerate(v):
+            if not _NAME.match(name):
+                raise ValueError(f"[{i}] {name!r} is not an object name (letters, digits, _ . -)")
+        dup = sorted({n for n in v if v.count(n) > 1})
+        if dup:
+            raise ValueError(f"objects listed twice: {dup}")
+        return v
+
+    @field_validator("conditions")
+    @classmethod
+    def _unique_conditions(cls, v: list[Condition]) -> list[Condition]:
+        dup = sorted({c.value for c in v if v.count(c) > 1})
+        if dup:
+            raise ValueError(f"conditions listed twice: {dup}")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Campaign:
+        both = sorted(set(self.objects) & set(self.known))
+        if both:
+            raise ValueError(f"objects {both} are listed both as targets (objects) and as known")
+        for tgt, src in self.source.items():
+            if tgt not in self.objects:
+                raise ValueError(f"source: {tgt!r} is not one of the target objects {self.objects}")
+            if src == tgt:
+                raise ValueError(f"source.{tgt}: an object cannot be its own source")
+        if "attempts" in self.sim.model_fields_set and self.sim.attempts != self.attempts:
+            raise ValueError(
+                f"sim.attempts ({self.sim.attempts}) conflicts with attempts ({self.attempts}): set only `attempts`"
+            )
+        if self.sources_first and not self.known:
+            raise ValueError("sources_first: true needs a `known` list of objects to optimise first")
+        return self
+
+    # -- derived --------------------------------------------------------------------------
+    @property
+    def settings(self) -> SimSettings:
+        """The simulator settings of every evaluation (``attempts`` applied)."""
+        return self.sim.model_copy(update={"attempts": self.attempts})
+
+    def object_names(self) -> list[str]:
+        return list(self.known) + list(self.objects) + [s for s in self.source.values() if s not in self.known]
+
+
+class RunSpec(BaseModel):
+    """One BO run of a campaign: constant problem data (mlrMBO's OptProblem)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    run_id: str
+    campaign_id: str
+    run_index: int = Field(ge=0)
+    object_name: str
+    role: Literal["known", "target"]
+    condition: Condition
+    #: pinned similar object for a meta-learning condition (None = ask the similarity module)
+    source: str | None = None
+    #: the run waits until every known run of its campaign is done
+    wait_for_sources: bool = False
+    budget: Budget
+    batch_size: int
+    settings: SimSettings
+    campaign_seed: int
+    priority: int
+    bo: dict[str, Any] = Field(default_factory=dict)
+
+    @property
+    def bo_seed(self) -> int:
+        """Seed of the run's BO engine: from (campaign seed, run index), never from time."""
+        return derive_seed(self.campaign_seed, self.run_index, -1)
+
+    def eval_seed(self, iteration: int) -> int:
+        """Simulator seed of one evaluation: from (campaign seed, run index, iteration) only, so a
+        redone job (new attempt) gets the same score."""
+        return derive_seed(self.campaign_seed, self.run_index, iteration)
+
+
+def derive_seed(campaign_seed: int, run_index: int, iteration: int) -> int:
+    """A 31-bit seed from ``(campaign_seed, run_index, iteration)`` via numpy's SeedSequence."""
+    words = [int(campaign_seed), int(run_index), int(iteration) + 1]
+    return int(np.random.SeedSequence(words).generate_state(1, dtype=np.uint32)[0] >> 1)
+
+
+def expand_runs(campaign: Campaign, campaign_id: str) -> list[RunSpec]:
+    """The campaign's runs in a fixed order: known objects first, then target x condition x k.
+
+    Run ``i`` gets ``run_id = f"{campaign_id}/r{i:03d}"``; its seeds derive from its index.
+    """
+    specs: list[RunSpec] = []
+    common = dict(
+        campaign_id=campaign_id,
+        budget=campaign.budget,
+        batch_size=campaign.batch_size,
+        settings=campaign.settings,
+        campaign_seed=campaign.seed,
+        priority=campaign.priority,
+        bo=dict(campaign.bo),
+    )
+
+    def add(obj: str, role: Literal["known", "target"], cond: Condition, source: str | None, wait: bool) -> None:
+        i = len(specs)
+        specs.append(
+            RunSpec(
+                run_id=f"{campaign_id}/r{i:03d}",
+                run_index=i,
+                object_name=obj,
+                role=role,
+                condition=cond,
+                source=source,
+                wait_for_sources=wait,
+                **common,  # type: ignore[arg-type]
+            )
+        )
+
+    for obj in campaign.known:
+        for _ in range(campaign.known_runs or campaign.runs):
+            add(obj, "known", Condition.NONE, None, False)
+    for obj in campaign.objects:
+        for cond in campaign.conditions:
+            for _ in range(campaign.runs):
+                src = campaign.source.get(obj) if cond.needs_source else None
+                add(obj, "target", cond, src, campaign.sources_first)
+    return specs
+
+
+# --- parsing ---------------------------------------------------------------------------------
+def parse_campaign(
+    text: str,
+    fmt: Literal["yaml", "toml"] = "yaml",
+    *,
+    known_objects: Collection[str] | None = None,
+    where: str = "campaign",
+) -> Campaign:
+    """Parse and validate a campaign from YAML or TOML text.
+
+    ``known_objects``: the object names the coordinator can simulate (catalogue + memory); when
+    given, every object name is checked against it. Raises :class:`ConfigError` whose message
+    lists every offending field, e.g. ``objects[1]: unknown object 'foo' (known: a, b)``.
+    """
+    try:
+        data = tomllib.loads(text) if fmt == "toml" else yaml.safe_load(text)
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as e:
+        raise ConfigError(f"{where}: not valid {fmt.upper()}: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a mapping of campaign fields at the top level, got {type(data).__name__}")
+    try:
+        campaign = Campaign.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(f"{where}: invalid campaign:\n" + format_validation_error(e)) from e
+    if known_objects is not None:
+        check_objects(campaign, known_objects, where=where)
+    return campaign
+
+
+def load_campaign(path: str | Path, *, known_objects: Collection[str] | None = None) -> Campaign:
+    """Read a campaign file (``.yaml``/``.yml``/``.toml``); see :func:`parse_campaign`."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise ConfigError(f"cannot read campaign file {p}: {e.strerror or e}") from e
+    return parse_campaign(text, format_of(p), known_objects=known_objects, where=str(p))
+
+
+def format_of(path: str | Path) -> Literal["yaml", "toml"]:
+    """``toml`` for a ``.toml`` file, else ``yaml``."""
+    return "toml" if str(path).lower().endswith(".toml") else "yaml"
+
+
+def check_objects(campaign: Campaign, known_objects: Collection[str], *, where: str = "campaign") -> None:
+    """Raise :class:`UnknownObjectError` listing every object name that is not in ``known_objects``."""
+    known = set(known_objects)
+    shown = ", ".join(sorted(known)[:30]) + (", ..." if len(known) > 30 else "")
+    errors = []
+    for field in ("known", "objects"):
+        for i, name in enumerate(getattr(campaign, field)):
+            if name not in known:
+                errors.append(f"  {field}[{i}]: unknown object {name!r} (known: {shown})")
+    for tgt, src in campaign.source.items():
+        if src not in known:
+            errors.append(f"  source.{tgt}: unknown object {src!r} (known: {shown})")
+    if errors:
+        raise UnknownObjectError(f"{where}: invalid campaign:\n" + "\n".join(errors))
+
+
+def format_validation_error(e: ValidationError) -> str:
+    """One line per error: ``  budget.n_init: Input should be greater than or equal to 2 (got 1)``."""
+    lines = []
+    for err in e.errors():
+        loc = ""
+        for part in err["loc"]:
+            loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+        msg = err["msg"].removeprefix("Value error, ")
+        got = err.get("input")
+        extra = ""
+        if err["type"] not in ("missing", "model_type") and not isinstance(got, dict | list):
+            extra = f" (got {got!r})"
+        lines.append(f"  {loc or '<top level>'}: {msg}{extra}")
+    return "\n".join(lines)

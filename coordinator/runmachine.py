@@ -1,0 +1,452 @@
+"""One BO run of a campaign as a pure state machine: ``RunMachine.handle(event) -> list[Command]``.
+
+No Zenoh, DuckDB, threads or clock in here (dask's worker state machine style): the coordinator's
+service loop feeds events (set-up finished, proposals computed, result arrived, job poisoned,
+cancel) and executes the commands (compute a set-up or an ask off the dispatch path, submit a job,
+record an evaluation with the BO state snapshot, finish the run).
+
+Determinism: a run asks only when it has no pending iteration, and always the same number of
+points for a given phase (the whole initial design, ``batch_size`` infill points, the whole final
+phase), so its sequence of asks and tells does not depend on timing. Evaluation seeds come from
+:meth:`RunSpec.eval_seed` (campaign seed, run index, iteration), never from the attempt.
+
+While the machine is ``ASKING`` its BO engine is lent to the command executor (:class:`Ask`
+carries it); the machine does not touch it until :class:`Proposed` or :class:`AskFailed` comes back.
+
+State diagram::
+
+    NEW --Start--> WAITING --SourcesDone--> PREPARING --SetupDone--> READY <-----------+
+     |                                          |                      | AskPermit     |
+     +--Start (no wait)-------------------------+                      v               |
+                                              SetupFailed           ASKING --Proposed--> RUNNING
+                                                  v                    | AskFailed    (no pending)
+                                              ABORTED <----------------+       RUNNING --> DONE
+    any unfinished state --Cancel--> CANCELLED
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Protocol
+
+from coordinator.campaign import RunSpec
+from shared.errors import InvalidTransitionError
+from shared.evaluation import EvalOutcome, EvalRequest, EvalStatus
+
+
+class RunState(str, Enum):
+    NEW = "new"
+    WAITING = "waiting"  # for the campaign's known runs (sources_first)
+    PREPARING = "preparing"  # similarity + bounds / seed points being computed
+    READY = "ready"  # no pending iteration: wants an ask
+    ASKING = "asking"  # proposals being computed off the dispatch path
+    RUNNING = "running"  # evaluations in flight
+    DONE = "done"
+    ABORTED = "aborted"
+    CANCELLED = "cancelled"
+
+    def is_finished(self) -> bool:
+        return self in (RunState.DONE, RunState.ABORTED, RunState.CANCELLED)
+
+
+class BOEngine(Protocol):
+    """The part of :class:`coordinator.bo.BORun` the machine uses (see docs/architecture.md)."""
+
+    def ask(self, n: int = 1) -> list[Any]: ...
+    def tell(self, iteration: int, score: float) -> None: ...
+    def tell_failure(self, iteration: int, reason: str) -> None: ...
+    def to_state(self) -> dict[str, Any]: ...
+
+    @property
+    def phase(self) -> Any: ...
+
+    @property
+    def pending(self) -> Any: ...
+
+
+# --- events ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Start:
+    """The run enters the service (new, or after a restart with no BO state yet)."""
+
+    sources_done: bool = True  # every known run of the campaign is done
+
+
+@dataclass(frozen=True)
+class SourcesDone:
+    pass
+
+
+@dataclass(frozen=True)
+class SetupDone:
+    """The BO engine is ready (created, or restored from its snapshot)."""
+
+    bo: BOEngine
+    source: str | None = None  # similar known object used by the condition
+    message: str | None = None
+    told: int = 0  # evaluations already told (restored run)
+    best: float | None = None  # best observed score so far (restored run)
+
+
+@dataclass(frozen=True)
+class SetupFailed:
+    reason: str
+
+
+@dataclass(frozen=True)
+class AskPermit:
+    """The scheduler lets this run ask now (slots are free)."""
+
+
+@dataclass(frozen=True)
+class Proposed:
+    proposals: list[Any]  # list[coordinator.bo.Proposal]
+
+
+@dataclass(frozen=True)
+class AskFailed:
+    reason: str
+
+
+@dataclass(frozen=True)
+class ResultArrived:
+    iteration: int
+    attempt_id: int
+    worker_id: str
+    outcome: EvalOutcome
+
+
+@dataclass(frozen=True)
+class JobPoisoned:
+    iteration: int
+    attempt_id: int
+    worker_id: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Cancel:
+    pass
+
+
+Event = Start | SourcesDone | SetupDone | SetupFailed | AskPermit | Proposed | AskFailed | ResultArrived | JobPoisoned | Cancel
+
+
+# --- commands --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Setup:
+    """Compute the run's set-up (similar object, reduced bounds / seed points, BO engine) off the
+    dispatch path, then feed back :class:`SetupDone` or :class:`SetupFailed`."""
+
+    run_id: str
+    spec: RunSpec
+
+
+@dataclass(frozen=True)
+class Ask:
+    """Call ``bo.ask(n)`` off the dispatch path, then feed back :class:`Proposed` / :class:`AskFailed`."""
+
+    run_id: str
+    bo: BOEngine
+    n: int
+
+
+@dataclass(frozen=True)
+class SubmitJob:
+    job_id: str  # f"{run_id}/{iteration}"
+    run_id: str
+    iteration: int
+    phase: str
+    request: EvalRequest
+    priority: int
+
+
+@dataclass(frozen=True)
+class Record:
+    """Write one evaluation (or a poisoned job) and the BO state after its tell, in one transaction."""
+
+    run_id: str
+    iteration: int
+    attempt_id: int
+    worker_id: str
+    phase: str
+    request: EvalRequest
+    outcome: EvalOutcome
+    state: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Started:
+    """The run has its BO engine: store its initial snapshot (and source) so a restart resumes it."""
+
+    run_id: str
+    state: dict[str, Any]
+    source: str | None
+
+
+@dataclass(frozen=True)
+class Finished:
+    run_id: str
+    state: RunState  # DONE / ABORTED / CANCELLED
+    result: Any = None  # coordinator.bo.RunResult when DONE
+    reason: str | None = None
+
+
+@dataclass(frozen=True)
+class CancelJobs:
+    job_ids: list[str]
+
+
+Command = Setup | Ask | SubmitJob | Record | Started | Finished | CancelJobs
+
+
+def _phase_name(phase: Any) -> str:
+    """``Phase.INFILL`` -> ``"infill"`` (works for an Enum member or a plain string)."""
+    return str(phase.name if isinstance(phase, Enum) else phase).lower()
+
+
+def pending_proposals(bo: BOEngine) -> list[Any]:
+    """The engine's asked-but-not-told proposals, in iteration order (``pending`` may be a
+    mapping iteration -> Proposal or a sequence of Proposals)."""
+    p = bo.pending
+    items = list(p.values()) if isinstance(p, dict) else list(p)
+    return sorted(items, key=lambda x: x.iteration)
+
+
+@dataclass
+class RunMachine:
+    """The state of one run; see the module docstring. ``object_hash``: the asset hash workers use
+    to fetch the object's mesh."""
+
+    spec: RunSpec
+    object_hash: str | None = None
+    state: RunState = RunState.NEW
+    bo: BOEngine | None = None
+    source: str | None = None
+    message: str | None = None
+    told: int = 0
+    best: float | None = None
+    final_mean: float | None = None
+    pending: dict[int, SubmitJob] = field(default_factory=dict)
+    phase: str | None = None
+
+    @property
+    def run_id(self) -> str:
+        return self.spec.run_id
+
+    # -- queries the scheduler uses -------------------------------------------------------
+    @property
+    def wants_ask(self) -> bool:
+        return self.state is RunState.READY
+
+    def next_ask_size(self) -> int:
+        """How many points the next ask requests: the rest of the current phase, or ``batch_size``
+        infill points. Depends only on how many evaluations were told, never on timing."""
+        b = self.spec.budget
+        if self.told < b.n_init:
+            return b.n_init - self.told
+        if self.told < b.n_init + b.n_infill:
+            return min(self.spec.batch_size, b.n_init + b.n_infill - self.told)
+        return max(1, b.total - self.told)
+
+    # -- the transition function ----------------------------------------------------------
+    def handle(self, event: Event) -> list[Command]:
+        """Apply one event; return the commands to execute. Raises :class:`InvalidTransitionError`
+        for an event that the current state cannot accept (the state is then unchanged)."""
+        if isinstance(event, Cancel):
+            return self._cancel()
+        if self.state is RunState.CANCELLED and isinstance(event, SetupDone | SetupFailed | Proposed | AskFailed):
+            return []  # late answer of work started before the cancel
+        handler = {
+            Start: self._start,
+            SourcesDone: self._sources_done,
+            SetupDone: self._setup_done,
+            SetupFailed: self._setup_failed,
+            AskPermit: self._ask_permit,
+            Proposed: self._proposed,
+            AskFailed: self._ask_failed,
+            ResultArrived: self._result,
+            JobPoisoned: self._poisoned,
+        }[type(event)]
+        return handler(event)  # type: ignore[operator]
+
+    def _require(self, event: object, *states: RunState) -> None:
+        if self.state not in states:
+            raise InvalidTransitionError(
+                f"run {self.run_id}: {type(event).__name__} is not valid in state {self.state.value} "
+                f"(expected {'/'.join(s.value for s in states)})"
+            )
+
+    def _start(self, ev: Start) -> list[Command]:
+        self._require(ev, RunState.NEW)
+        if self.spec.wait_for_sources and not ev.sources_done:
+            self.state = RunState.WAITING
+            self.message = "waiting for the known objects' runs"
+            return []
+        self.state = RunState.PREPARING
+        self.message = None
+        return [Setup(self.run_id, self.spec)]
+
+    def _sources_done(self, ev: SourcesDone) -> list[Command]:
+        if self.state is not RunState.WAITING:
+            return []  # already past waiting: nothing to do
+        self.state = RunState.PREPARING
+        self.message = None
+        return [Setup(self.run_id, self.spec)]
+
+    def _setup_done(self, ev: SetupDone) -> list[Command]:
+        self._require(ev, RunState.PREPARING)
+        self.bo = ev.bo
+        self.source = ev.source
+        self.message = ev.message
+        self.told = ev.told
+        self.best = ev.best
+        self.phase = _phase_name(ev.bo.phase)
+        cmds: list[Command] = []
+        if ev.told == 0 and not pending_proposals(ev.bo):
+            cmds.append(Started(self.run_id, ev.bo.to_state(), ev.source))
+        if self.phase in ("done", "aborted"):
+            return cmds + self._finish()
+        # a restored run: reissue its in-flight iterations (same iteration => same seed)
+        jobs = [self._job(p) for p in pending_proposals(ev.bo)]
+        if jobs:
+            self.state = RunState.RUNNING
+            for j in jobs:
+                self.pending[j.iteration] = j
+            return cmds + list(jobs)
+        self.state = RunState.READY
+        return cmds
+
+    def _setup_failed(self, ev: SetupFailed) -> list[Command]:
+        self._require(ev, RunState.PREPARING)
+        self.state = RunState.ABORTED
+        self.message = ev.reason
+        return [Finished(self.run_id, RunState.ABORTED, reason=ev.reason)]
+
+    def _ask_permit(self, ev: AskPermit) -> list[Command]:
+        self._require(ev, RunState.READY)
+        if self.bo is None:  # pragma: no cover - READY implies a BO engine
+            raise InvalidTransitionError(f"run {self.run_id}: READY without a BO engine")
+        self.state = RunState.ASKING
+        return [Ask(self.run_id, self.bo, self.next_ask_size())]
+
+    def _proposed(self, ev: Proposed) -> list[Command]:
+        self._require(ev, RunState.ASKING)
+        assert self.bo is not None  # noqa: S101 - invariant of ASKING, not input validation
+        self.phase = _phase_name(self.bo.phase)
+        if not ev.proposals:
+            if self.phase in ("done", "aborted"):
+                return self._finish()
+            self.state = RunState.ABORTED
+            self.message = "the BO engine returned no proposal although nothing was pending"
+            return [Finished(self.run_id, RunState.ABORTED, reason=self.message)]
+        self.state = RunState.RUNNING
+        jobs = [self._job(p) for p in ev.proposals]
+        for j in jobs:
+            if j.iteration in self.pending:
+                raise InvalidTransitionError(f"run {self.run_id}: iteration {j.iteration} proposed twice")
+            self.pending[j.iteration] = j
+        return list(jobs)
+
+    def _ask_failed(self, ev: AskFailed) -> list[Command]:
+        self._require(ev, RunState.ASKING)
+        self.state = RunState.ABORTED
+        self.message = f"BO ask failed: {ev.reason}"
+        return [Finished(self.run_id, RunState.ABORTED, reason=self.message)]
+
+    def _take(self, ev: ResultArrived | JobPoisoned) -> SubmitJob:
+        self._require(ev, RunState.RUNNING)
+        job = self.pending.get(ev.iteration)
+        if job is None:
+            raise InvalidTransitionError(f"run {self.run_id}: result for iteration {ev.iteration}, which is not pending")
+        return job
+
+    def _result(self, ev: ResultArrived) -> list[Command]:
+        job = self._take(ev)
+        assert self.bo is not None  # noqa: S101 - invariant of RUNNING
+        out = ev.outcome
+        if out.status is EvalStatus.OK and out.score is not None:
+            self.bo.tell(ev.iteration, out.score)
+            if job.phase != "final":
+                self.best = out.score if self.best is None else max(self.best, out.score)
+        else:
+            self.bo.tell_failure(ev.iteration, out.failure_reason or out.status.value)
+        return self._after_tell(job, ev.attempt_id, ev.worker_id, out)
+
+    def _poisoned(self, ev: JobPoisoned) -> list[Command]:
+        job = self._take(ev)
+        assert self.bo is not None  # noqa: S101 - invariant of RUNNING
+        reason = f"job poisoned: {ev.reason}"
+        self.bo.tell_failure(ev.iteration, reason)
+        outcome = EvalOutcome(status=EvalStatus.FAILED, failure_reason=reason, evaluator="dispatcher")
+        return self._after_tell(job, ev.attempt_id, ev.worker_id, outcome)
+
+    def _after_tell(self, job: SubmitJob, attempt_id: int, worker_id: str, outcome: EvalOutcome) -> list[Command]:
+        assert self.bo is not None  # noqa: S101
+        del self.pending[job.iteration]
+        self.told += 1
+        self.phase = _phase_name(self.bo.phase)
+        cmds: list[Command] = [
+            Record(
+                self.run_id,
+                job.iteration,
+                attempt_id,
+                worker_id,
+                job.phase,
+                job.request,
+                outcome,
+                self.bo.to_state(),
+            )
+        ]
+        if self.phase in ("done", "aborted"):
+            for it in sorted(self.pending):
+                cmds.append(CancelJobs([self.pending[it].job_id]))
+            self.pending.clear()
+            return cmds + self._finish()
+        if not self.pending:
+            self.state = RunState.READY
+        return cmds
+
+    def _finish(self) -> list[Command]:
+        assert self.bo is not None  # noqa: S101
+        if self.phase == "done":
+            self.state = RunState.DONE
+            result = getattr(self.bo, "result", None)
+            fs = getattr(result, "final_mean", None)
+            self.final_mean = float(fs) if fs is not None else None
+            return [Finished(self.run_id, RunState.DONE, result=result)]
+        self.state = RunState.ABORTED
+        self.message = self.message or "the BO run aborted (failure policy)"
+        return [Finished(self.run_id, RunState.ABORTED, reason=self.message)]
+
+    def _cancel(self) -> list[Command]:
+        if self.state.is_finished():
+            return []
+        self.state = RunState.CANCELLED
+        self.message = "cancelled"
+        ids = [self.pending[it].job_id for it in sorted(self.pending)]
+        self.pending.clear()
+        cmds: list[Command] = []
+        if ids:
+            cmds.append(CancelJobs(ids))
+        cmds.append(Finished(self.run_id, RunState.CANCELLED, reason="cancelled"))
+        return cmds
+
+    def _job(self, proposal: Any) -> SubmitJob:
+        it = int(proposal.iteration)
+        req = EvalRequest(
+            object_name=self.spec.object_name,
+            object_hash=self.object_hash,
+            params={k: float(v) for k, v in dict(proposal.params).items()},
+            seed=self.spec.eval_seed(it),
+            settings=self.spec.settings,
+        )
+        return SubmitJob(
+            job_id=f"{self.run_id}/{it}",
+            run_id=self.run_id,
+            iteration=it,
+            phase=_phase_name(proposal.phase),
+            request=req,
+            priority=self.spec.priority,
+        )

@@ -1,0 +1,121 @@
+"""Small fakes of the pieces the service builds on, for extra-fast logic tests only.
+
+The real pieces (coordinator.bo.BORun, memory.MemoryStore, coordinator.dispatch.Dispatcher) are
+tested against the service in test_service*.py once merged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+
+class FakePhase(Enum):
+    INITIAL = "initial"
+    INFILL = "infill"
+    FINAL = "final"
+    DONE = "done"
+    ABORTED = "aborted"
+
+
+@dataclass(frozen=True)
+class FakeProposal:
+    iteration: int
+    phase: FakePhase
+    params: dict[str, float]
+
+
+@dataclass(frozen=True)
+class FakeResult:
+    best_params: dict[str, float]
+    final_scores: list[float]
+    final_mean: float
+
+
+class FakeBO:
+    """Ask/tell engine with the BORun interface: random points, the final phase repeats the best."""
+
+    def __init__(self, n_init: int = 3, n_infill: int = 2, n_final: int = 2, seed: int = 0) -> None:
+        self.n_init, self.n_infill, self.n_final = n_init, n_infill, n_final
+        self.rng = np.random.default_rng(seed)
+        self.asked: dict[int, FakeProposal] = {}
+        self.scores: dict[int, float | None] = {}
+        self.asks: list[int] = []
+
+    @property
+    def total(self) -> int:
+        return self.n_init + self.n_infill + self.n_final
+
+    def _phase_of(self, it: int) -> FakePhase:
+        if it < self.n_init:
+            return FakePhase.INITIAL
+        if it < self.n_init + self.n_infill:
+            return FakePhase.INFILL
+        return FakePhase.FINAL
+
+    @property
+    def phase(self) -> FakePhase:
+        if len(self.scores) >= self.total:
+            return FakePhase.DONE
+        return self._phase_of(len(self.asked)) if len(self.asked) < self.total else FakePhase.FINAL
+
+    @property
+    def pending(self) -> dict[int, FakeProposal]:
+        return {i: p for i, p in self.asked.items() if i not in self.scores}
+
+    def ask(self, n: int = 1) -> list[FakeProposal]:
+        self.asks.append(n)
+        out = []
+        for _ in range(n):
+            it = len(self.asked)
+            if it >= self.total:
+                break
+            ph = self._phase_of(it)
+            if ph is FakePhase.INFILL and self.pending and not out:
+                break
+            if ph is FakePhase.FINAL:
+                done = {i: s for i, s in self.scores.items() if s is not None and i < self.n_init + self.n_infill}
+                best = max(done, key=lambda i: done[i]) if done else 0
+                params = dict(self.asked[best].params)
+            else:
+                params = {"p1": float(self.rng.uniform()), "p2": float(self.rng.uniform())}
+            p = FakeProposal(it, ph, params)
+            self.asked[it] = p
+            out.append(p)
+            if ph is not self._phase_of(it + 1):
+                break
+        return out
+
+    def tell(self, iteration: int, score: float) -> None:
+        if iteration not in self.pending:
+            raise ValueError(f"iteration {iteration} not pending")
+        self.scores[iteration] = score
+
+    def tell_failure(self, iteration: int, reason: str) -> None:
+        self.scores[iteration] = None
+
+    @property
+    def result(self) -> FakeResult | None:
+        if self.phase is not FakePhase.DONE:
+            return None
+        fin = [s for i, s in self.scores.items() if i >= self.n_init + self.n_infill and s is not None]
+        return FakeResult(dict(self.asked[self.total - 1].params), fin, float(np.mean(fin)) if fin else 0.0)
+
+    def to_state(self) -> dict[str, Any]:
+        return {
+            "budget": [self.n_init, self.n_infill, self.n_final],
+            "asked": {str(i): [p.phase.name, p.params] for i, p in self.asked.items()},
+            "scores": {str(i): s for i, s in self.scores.items()},
+            "rng": self.rng.bit_generator.state,
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> FakeBO:
+        bo = cls(*state["budget"])
+        bo.asked = {int(i): FakeProposal(int(i), FakePhase[ph], dict(pa)) for i, (ph, pa) in state["asked"].items()}
+        bo.scores = {int(i): s for i, s in state["scores"].items()}
+        bo.rng.bit_generator.state = state["rng"]
+        return bo
