@@ -1,0 +1,676 @@
+"""``MemoryStore``: the DuckDB long-term memory (one file, one writer).
+
+Usage::
+
+    from memory import MemoryStore
+    with MemoryStore.open("farm.duckdb") as mem:            # creates or migrates the file
+        mem.put_campaign(CampaignRecord(campaign_id="c1", name="demo"))
+        mem.put_run(RunRecord(run_id="c1/r0", campaign_id="c1", object_name="elbow",
+                              condition="default", seed=0))
+        inserted = mem.record_evaluation(rec, run_state=bo_run.to_state())
+    with MemoryStore.open("farm.duckdb", read_only=True) as mem:
+        cols, rows, truncated = mem.query("SELECT * FROM best_params", limit=100)
+
+Every write is one transaction. DuckDB errors are translated here, once, into
+:class:`shared.errors.MemoryStoreError` (and its subclasses). A store object serialises its own
+calls with a lock, so several threads of one process may share it; DuckDB allows one writing
+process per file (a second process cannot open it, not even read-only, while the writer holds it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Literal
+
+import duckdb
+
+from memory.records import (
+    PARAM_NAMES,
+    Bounds,
+    CampaignRecord,
+    EvalPhase,
+    EvaluationRecord,
+    FeatureRecord,
+    ObjectRecord,
+    ReducedBoundsRecord,
+    RunRecord,
+    RunResultRecord,
+    SearchIteration,
+    utcnow,
+)
+from memory.schema import CURRENT_VERSION, MIGRATIONS
+from shared.errors import (
+    MemoryStoreError,
+    ReadOnlyQueryError,
+    SchemaVersionError,
+    UnknownObjectError,
+)
+from shared.evaluation import AttemptOutcome, EvalOutcome, EvalStatus, SimSettings
+from shared.objects import ObjectSpec
+from shared.space import DEFAULT_SPACE
+
+log = logging.getLogger(__name__)
+
+#: bytes 8..12 of every DuckDB database file
+_DUCKDB_MAGIC = b"DUCK"
+#: the most rows :meth:`MemoryStore.query` returns in one call
+MAX_QUERY_ROWS = 1_000_000
+
+_EPISODIC_COLS = (
+    "campaign_id", "run_id", "object_name", "condition", "phase", "iteration", "attempt_id",
+    *PARAM_NAMES, "score", "attempt_values", "attempt_statuses", "attempts",
+    "seed", "sim_fingerprint", "sim_settings", "evaluator", "worker_id", "status",
+    "failure_reason", "cpu_s", "wall_s", "created_at",
+)
+
+
+def _json(v: Any) -> str | None:
+    if v is None:
+        return None
+    try:
+        return json.dumps(v, allow_nan=False, sort_keys=True)
+    except (TypeError, ValueError) as e:
+        raise MemoryStoreError(f"value is not storable as JSON ({e}); pass plain JSON data") from e
+
+
+def _bounds_json(b: Bounds | None) -> str | None:
+    return None if b is None else _json({k: [float(lo), float(hi)] for k, (lo, hi) in b.items()})
+
+
+def _bounds_load(s: str | None) -> Bounds | None:
+    if s is None:
+        return None
+    return {k: (float(v[0]), float(v[1])) for k, v in json.loads(s).items()}
+
+
+class MemoryStore:
+    """The long-term memory in one DuckDB file. Create with :meth:`open`, not the constructor."""
+
+    def __init__(self, conn: duckdb.DuckDBPyConnection, path: Path, read_only: bool) -> None:
+        self._conn = conn
+        self.path = path
+        self.read_only = read_only
+        self._lock = threading.RLock()
+        self._closed = False
+
+    # ------------------------------------------------------------------ open / close
+    @classmethod
+    def open(cls, path: str | Path, read_only: bool = False) -> MemoryStore:
+        """Open (or create) the memory at ``path``.
+
+        - missing file: created with the current schema (``read_only=True`` refuses instead);
+        - older schema: migrated forward, one transaction per version (not when read-only:
+          then :class:`SchemaVersionError` says to open it writable once);
+        - newer or unknown schema version: :class:`SchemaVersionError`;
+        - a file that is not a DuckDB database, or a DuckDB database that is not a bofarm
+          memory, or a corrupt one: :class:`MemoryStoreError`. An existing file is never
+          recreated or overwritten.
+        - a file another process holds open for writing: :class:`MemoryStoreError`.
+        """
+        path = Path(path)
+        if path.exists():
+            if not path.is_file():
+                raise MemoryStoreError(f"{path} is not a file; give the path of a memory file")
+            with path.open("rb") as f:
+                head = f.read(12)
+            if len(head) < 12 or head[8:12] != _DUCKDB_MAGIC:
+                raise MemoryStoreError(
+                    f"{path} exists but is not a DuckDB database (foreign or corrupt file); "
+                    "it was left untouched: pass another path for the memory"
+                )
+        elif read_only:
+            raise MemoryStoreError(f"memory file {path} does not exist; create it by opening it writable")
+        elif not path.parent.is_dir():
+            raise MemoryStoreError(f"directory {path.parent} does not exist; create it first")
+        try:
+            conn = duckdb.connect(str(path), read_only=read_only)
+        except duckdb.Error as e:
+            msg = str(e)
+            if "lock" in msg.lower():
+                raise MemoryStoreError(
+                    f"{path} is held open by another process (DuckDB allows one writer and no "
+                    f"concurrent readers across processes): stop it or query through it. ({msg})"
+                ) from e
+            raise MemoryStoreError(f"cannot open memory file {path}: {msg}") from e
+        store = cls(conn, path, read_only)
+        try:
+            store._prepare()
+        except BaseException:
+            conn.close()
+            raise
+        return store
+
+    def _prepare(self) -> None:
+        """Check the schema version and run the missing migrations."""
+        with self._translate("reading the schema version"):
+            objs = self._conn.execute(
+                "SELECT table_name FROM information_schema.tables WHERE table_catalog = current_database()"
+            ).fetchall()
+        names = {r[0] for r in objs}
+        if not names:
+            version = 0  # empty DuckDB file (e.g. a crash before the first migration committed)
+        elif "schema_version" not in names:
+            raise MemoryStoreError(
+                f"{self.path} is a DuckDB database but not a bofarm memory (no schema_version "
+                f"table; it has {sorted(names)[:5]}); it was left untouched: pass another path"
+            )
+        else:
+            with self._translate("reading the schema version"):
+                versions = sorted(r[0] for r in self._conn.execute("SELECT version FROM schema_version").fetchall())
+            if not versions:
+                raise SchemaVersionError(f"{self.path}: schema_version table is empty; the file is damaged")
+            version = versions[-1]
+            if version > CURRENT_VERSION:
+                raise SchemaVersionError(
+                    f"{self.path} has schema version {version}, newer than this bofarm knows "
+                    f"({CURRENT_VERSION}); upgrade bofarm to open it"
+                )
+            known = [m.version for m in MIGRATIONS]
+            if versions != known[: len(versions)]:
+                raise SchemaVersionError(
+                    f"{self.path} records schema versions {versions}, which is not a known "
+                    f"migration history ({known}); the file was not written by bofarm or is damaged"
+                )
+        pending = [m for m in MIGRATIONS if m.version > version]
+        if pending and self.read_only:
+            raise SchemaVersionError(
+                f"{self.path} has schema version {version}; this bofarm needs {CURRENT_VERSION}. "
+                "Open it writable once (e.g. `farm export` without --read-only) to migrate it"
+            )
+        for m in pending:
+            with self._tx(f"migrating {self.path} to schema version {m.version}"):
+                for stmt in m.statements:
+                    self._conn.execute(stmt)
+                self._conn.execute(
+                    "INSERT INTO schema_version (version, description, applied_at) VALUES (?, ?, ?)",
+                    [m.version, m.description, utcnow()],
+                )
+            log.info("memory %s migrated to schema version %d", self.path, m.version)
+
+    def close(self) -> None:
+        """Close the file (checkpointing the write-ahead log). Idempotent."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                with self._translate("closing the memory"):
+                    self._conn.close()
+
+    def __enter__(self) -> MemoryStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def schema_version(self) -> int:
+        """The file's schema version (always :data:`memory.schema.CURRENT_VERSION` once open)."""
+        return int(self._one("SELECT max(version) FROM schema_version")[0])
+
+    # ------------------------------------------------------------------ plumbing
+    @contextmanager
+    def _translate(self, what: str) -> Iterator[None]:
+        try:
+            yield
+        except duckdb.Error as e:
+            raise MemoryStoreError(f"{what} failed: {e}") from e
+
+    @contextmanager
+    def _tx(self, what: str) -> Iterator[None]:
+        """One transaction: commit on success, roll back on any exception."""
+        if self.read_only:
+            raise MemoryStoreError(f"{what}: the memory was opened read-only")
+        with self._lock:
+            self._check_open()
+            with self._translate(what):
+                self._conn.execute("BEGIN TRANSACTION")
+            try:
+                with self._translate(what):
+                    yield
+                    self._conn.execute("COMMIT")
+            except BaseException:
+                try:
+                    self._conn.execute("ROLLBACK")
+                except duckdb.Error:
+                    pass  # the transaction is already aborted
+                raise
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise MemoryStoreError("the memory store is closed; open it again")
+
+    def _rows(self, sql: str, params: Sequence[Any] = ()) -> list[dict[str, Any]]:
+        with self._lock, self._translate("reading the memory"):
+            self._check_open()
+            cur = self._conn.execute(sql, list(params))
+            cols = [d[0] for d in cur.description]
+            return [dict(zip(cols, r)) for r in cur.fetchall()]
+
+    def _one(self, sql: str, params: Sequence[Any] = ()) -> tuple[Any, ...]:
+        with self._lock, self._translate("reading the memory"):
+            self._check_open()
+            row = self._conn.execute(sql, list(params)).fetchone()
+        if row is None:
+            raise MemoryStoreError(f"query returned no row: {sql}")
+        return row
+
+    # ------------------------------------------------------------------ campaigns and runs
+    def put_campaign(self, rec: CampaignRecord) -> None:
+        """Insert or replace a campaign (its status/priority/config are updated)."""
+        with self._tx(f"storing campaign {rec.campaign_id!r}"):
+            self._conn.execute(
+                """INSERT INTO campaigns (campaign_id, name, status, priority, config, created_at, updated_at)
+                   VALUES (?, ?, ?, ?, ?, ?, ?)
+                   ON CONFLICT (campaign_id) DO UPDATE SET name = excluded.name,
+                     status = excluded.status, priority = excluded.priority,
+                     config = excluded.config, updated_at = excluded.updated_at""",
+                [rec.campaign_id, rec.name, rec.status, rec.priority, _json(rec.config),
+                 rec.created_at, rec.updated_at],
+            )
+
+    def set_campaign_status(self, campaign_id: str, status: str) -> None:
+        with self._tx(f"updating campaign {campaign_id!r}"):
+            n = self._conn.execute(
+                "UPDATE campaigns SET status = ?, updated_at = ? WHERE campaign_id = ? RETURNING 1",
+                [status, utcnow(), campaign_id],
+            ).fetchall()
+            if not n:
+                raise MemoryStoreError(f"unknown campaign {campaign_id!r}; store it with put_campaign first")
+
+    def get_campaign(self, campaign_id: str) -> CampaignRecord | None:
+        rows = self._rows("SELECT * FROM campaigns WHERE campaign_id = ?", [campaign_id])
+        return self._campaign(rows[0]) if rows else None
+
+    def list_campaigns(self, status: str | None = None) -> list[CampaignRecord]:
+        """Campaigns, highest priority first, then oldest first."""
+        where, params = ("WHERE status = ?", [status]) if status is not None else ("", [])
+        rows = self._rows(f"SELECT * FROM campaigns {where} ORDER BY priority DESC, created_at, campaign_id", params)
+        return [self._campaign(r) for r in rows]
+
+    @staticmethod
+    def _campaign(r: dict[str, Any]) -> CampaignRecord:
+        return CampaignRecord(
+            campaign_id=r["campaign_id"], name=r["name"], status=r["status"],
+            priority=r["priority"] or 0, config=json.loads(r["config"]) if r["config"] else {},
+            created_at=r["created_at"], updated_at=r["updated_at"] or r["created_at"],
+        )
+
+    def put_run(self, rec: RunRecord) -> None:
+        """Insert or replace a run (every field but ``run_id`` and ``created_at`` is updated)."""
+        with self._tx(f"storing run {rec.run_id!r}"):
+            self._conn.execute(
+                """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
+                                     similar_object, similar_distance, bo_state, created_at, updated_at)
+                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                   ON CONFLICT (run_id) DO UPDATE SET campaign_id = excluded.campaign_id,
+                     object_name = excluded.object_name, condition = excluded.condition,
+                     seed = excluded.seed, status = excluded.status, bounds = excluded.bounds,
+                     similar_object = excluded.similar_object,
+                     similar_distance = excluded.similar_distance, bo_state = excluded.bo_state,
+                     updated_at = excluded.updated_at""",
+                [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
+                 _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
+                 _json(rec.bo_state), rec.created_at, rec.updated_at],
+            )
+
+    def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None) -> None:
+        """Change a run's status (and, if given, its BO state snapshot) in one transaction."""
+        with self._tx(f"updating run {run_id!r}"):
+            if run_state is None:
+                n = self._conn.execute(
+                    "UPDATE runs SET status = ?, updated_at = ? WHERE run_id = ? RETURNING 1",
+                    [status, utcnow(), run_id]).fetchall()
+            else:
+                n = self._conn.execute(
+                    "UPDATE runs SET status = ?, bo_state = ?, updated_at = ? WHERE run_id = ? RETURNING 1",
+                    [status, _json(run_state), utcnow(), run_id]).fetchall()
+            if not n:
+                raise MemoryStoreError(f"unknown run {run_id!r}; store it with put_run first")
+
+    def get_run(self, run_id: str) -> RunRecord | None:
+        rows = self._rows("SELECT * FROM runs WHERE run_id = ?", [run_id])
+        return self._run(rows[0]) if rows else None
+
+    def list_runs(self, campaign_id: str | None = None, status: str | None = None,
+                  object_name: str | None = None) -> list[RunRecord]:
+        """Runs filtered by campaign / status / object, ordered by creation then id."""
+        conds, params = [], []
+        for col, v in (("campaign_id", campaign_id), ("status", status), ("object_name", object_name)):
+            if v is not None:
+                conds.append(f"{col} = ?")
+                params.append(v)
+        where = ("WHERE " + " AND ".join(conds)) if conds else ""
+        rows = self._rows(f"SELECT * FROM runs {where} ORDER BY created_at, run_id", params)
+        return [self._run(r) for r in rows]
+
+    @staticmethod
+    def _run(r: dict[str, Any]) -> RunRecord:
+        return RunRecord(
+            run_id=r["run_id"], campaign_id=r["campaign_id"], object_name=r["object_name"],
+            condition=r["condition"], seed=r["seed"], status=r["status"],
+            bounds=_bounds_load(r["bounds"]), similar_object=r["similar_object"],
+            similar_distance=r["similar_distance"],
+            bo_state=json.loads(r["bo_state"]) if r["bo_state"] else None,
+            created_at=r["created_at"] or r["updated_at"], updated_at=r["updated_at"],
+        )
+
+    # ------------------------------------------------------------------ episodic memory
+    def record_evaluation(self, rec: EvaluationRecord, run_state: dict[str, Any] | None = None) -> bool:
+        """Store one evaluation and, in the same transaction, the run's new BO state snapshot.
+
+        Idempotent on ``(run_id, iteration, attempt_id)``: a second write of the same key stores
+        nothing (neither row nor state) and returns False; the first returns True. The run must
+        exist (:meth:`put_run`), else :class:`MemoryStoreError` and nothing is written.
+        """
+        o = rec.outcome
+        values = [
+            rec.campaign_id, rec.run_id, rec.object_name, rec.condition, rec.phase.value,
+            rec.iteration, rec.attempt_id, *(rec.params[n] for n in PARAM_NAMES), rec.score,
+            [a.value for a in o.attempts], [a.status.value for a in o.attempts],
+            _json([a.model_dump(mode="json") for a in o.attempts]), rec.seed,
+            o.settings_fingerprint or (rec.sim_settings.fingerprint() if rec.sim_settings else None),
+            _json(rec.sim_settings.model_dump(mode="json")) if rec.sim_settings else None,
+            o.evaluator, rec.worker_id, o.status.value, o.failure_reason, o.cpu_s, o.wall_s,
+            rec.created_at,
+        ]
+        cols = ", ".join(_EPISODIC_COLS)
+        marks = ", ".join("?" for _ in _EPISODIC_COLS)
+        what = f"recording evaluation (run {rec.run_id!r}, iteration {rec.iteration}, attempt {rec.attempt_id})"
+        with self._tx(what):
+            if not self._conn.execute("SELECT 1 FROM runs WHERE run_id = ?", [rec.run_id]).fetchall():
+                raise MemoryStoreError(f"{what}: unknown run {rec.run_id!r}; store it with put_run first")
+            inserted = bool(self._conn.execute(
+                f"INSERT INTO episodic ({cols}) VALUES ({marks}) ON CONFLICT DO NOTHING RETURNING 1",
+                values).fetchall())
+            if inserted and run_state is not None:
+                self._conn.execute(
+                    "UPDATE runs SET bo_state = ?, updated_at = ? WHERE run_id = ?",
+                    [_json(run_state), utcnow(), rec.run_id])
+        return inserted
+
+    def evaluations(self, run_id: str | None = None, object_name: str | None = None,
+                    phases: Sequence[EvalPhase | str] | None = None) -> list[EvaluationRecord]:
+        """Episodic rows as records, ordered by run, iteration, attempt."""
+        conds, params = [], []
+        if run_id is not None:
+            conds.append("run_id = ?")
+            params.append(run_id)
+        if object_name is not None:
+            conds.append("object_name = ?")
+            params.append(object_name)
+        if phases is not None:
+            conds.append("list_contains(?, phase)")
+            params.append([EvalPhase(p).value for p in phases])
+        where = ("WHERE " + " AND ".join(conds)) if conds else ""
+        rows = self._rows(f"SELECT * FROM episodic {where} ORDER BY run_id, iteration, attempt_id", params)
+        return [self._evaluation(r) for r in rows]
+
+    @staticmethod
+    def _evaluation(r: dict[str, Any]) -> EvaluationRecord:
+        attempts = [AttemptOutcome(**a) for a in json.loads(r["attempts"])] if r["attempts"] else []
+        outcome = EvalOutcome(
+            status=EvalStatus(r["status"]), score=r["score"], attempts=attempts,
+            failure_reason=r["failure_reason"], cpu_s=r["cpu_s"] or 0.0, wall_s=r["wall_s"] or 0.0,
+            settings_fingerprint=r["sim_fingerprint"], evaluator=r["evaluator"] or "pybullet",
+        )
+        return EvaluationRecord(
+            campaign_id=r["campaign_id"], run_id=r["run_id"], object_name=r["object_name"],
+            condition=r["condition"], phase=EvalPhase(r["phase"]), iteration=r["iteration"],
+            attempt_id=r["attempt_id"], params={n: r[n] for n in PARAM_NAMES}, outcome=outcome,
+            seed=r["seed"],
+            sim_settings=SimSettings(**json.loads(r["sim_settings"])) if r["sim_settings"] else None,
+            worker_id=r["worker_id"], created_at=r["created_at"],
+        )
+
+    def search_iterations(self, object_name: str, runs: Sequence[str] | None = None) -> list[SearchIteration]:
+        """Scored initial + infill evaluations of ``object_name`` (final repeats and failures
+        excluded), each with the bounds its run used, ordered by run, iteration, attempt."""
+        params: list[Any] = [object_name]
+        extra = ""
+        if runs is not None:
+            extra = "AND list_contains(?, s.run_id)"
+            params.append(list(runs))
+        rows = self._rows(
+            f"""SELECT s.*, r.bounds AS run_bounds FROM search_iterations s
+                LEFT JOIN runs r USING (run_id)
+                WHERE s.object_name = ? {extra}
+                ORDER BY s.run_id, s.iteration, s.attempt_id""", params)
+        default = DEFAULT_SPACE.bounds()
+        return [
+            SearchIteration(
+                run_id=r["run_id"], iteration=r["iteration"], attempt_id=r["attempt_id"],
+                phase=EvalPhase(r["phase"]), params={n: r[n] for n in PARAM_NAMES},
+                score=r["score"], bounds=_bounds_load(r["run_bounds"]) or default,
+            )
+            for r in rows
+        ]
+
+    # ------------------------------------------------------------------ semantic memory
+    def put_asset(self, data: bytes, fmt: str) -> str:
+        """Store bytes content-addressed; return their sha256 (idempotent)."""
+        sha = hashlib.sha256(data).hexdigest()
+        with self._tx(f"storing asset {sha[:12]}"):
+            self._put_asset(sha, data, fmt)
+        return sha
+
+    def _put_asset(self, sha: str, data: bytes, fmt: str) -> None:
+        self._conn.execute(
+            "INSERT INTO assets (sha256, format, size_bytes, bytes, created_at) VALUES (?, ?, ?, ?, ?) "
+            "ON CONFLICT DO NOTHING", [sha, fmt, len(data), data, utcnow()])
+
+    def get_asset(self, sha256: str) -> bytes:
+        """The bytes stored under ``sha256``; :class:`MemoryStoreError` when absent."""
+        rows = self._rows("SELECT bytes FROM assets WHERE sha256 = ?", [sha256])
+        if not rows:
+            raise MemoryStoreError(f"no asset with sha256 {sha256} in {self.path}")
+        return bytes(rows[0]["bytes"])
+
+    def has_asset(self, sha256: str) -> bool:
+        return bool(self._rows("SELECT 1 FROM assets WHERE sha256 = ?", [sha256]))
+
+    def put_object(self, rec: ObjectRecord, mesh_bytes: bytes | None = None,
+                   decomposition_bytes: bytes | None = None) -> None:
+        """Insert or replace an object, storing its mesh (and decomposition) bytes as assets in the
+        same transaction. ``mesh_bytes`` must hash to ``rec.spec.mesh_sha256``."""
+        s = rec.spec
+        if mesh_bytes is not None and hashlib.sha256(mesh_bytes).hexdigest() != s.mesh_sha256:
+            raise MemoryStoreError(
+                f"object {s.name!r}: mesh bytes do not hash to mesh_sha256 {s.mesh_sha256[:12]}...; "
+                "pass the mesh the spec describes")
+        if decomposition_bytes is not None and (
+            rec.decomposition_sha256 != hashlib.sha256(decomposition_bytes).hexdigest()
+        ):
+            raise MemoryStoreError(
+                f"object {s.name!r}: decomposition bytes do not hash to decomposition_sha256")
+        with self._tx(f"storing object {s.name!r}"):
+            if mesh_bytes is not None:
+                self._put_asset(s.mesh_sha256, mesh_bytes, s.mesh_format)
+            if decomposition_bytes is not None and rec.decomposition_sha256:
+                self._put_asset(rec.decomposition_sha256, decomposition_bytes, s.mesh_format)
+            self._conn.execute("DELETE FROM objects WHERE name = ?", [s.name])
+            self._conn.execute(
+                """INSERT INTO objects (name, role, family, sibling, mass_kg, friction, mesh_sha256,
+                        mesh_format, mesh_path, decomposition_sha256, extents, point_cloud, created_at)
+                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)""",
+                [s.name, s.role.value, s.family, s.sibling, s.mass_kg, s.friction, s.mesh_sha256,
+                 s.mesh_format, rec.mesh_path, rec.decomposition_sha256,
+                 list(rec.extents) if rec.extents is not None else None,
+                 [list(p) for p in rec.point_cloud] if rec.point_cloud is not None else None,
+                 rec.created_at])
+
+    def get_object(self, name: str) -> ObjectRecord:
+        """The object called ``name``; :class:`UnknownObjectError` when the memory lacks it."""
+        rows = self._rows("SELECT * FROM objects WHERE name = ?", [name])
+        if not rows:
+            known = [r["name"] for r in self._rows("SELECT name FROM objects ORDER BY name LIMIT 20")]
+            raise UnknownObjectError(f"object {name!r} is not in the memory {self.path}; known: {known}")
+        return self._object(rows[0])
+
+    def list_objects(self) -> list[ObjectRecord]:
+        return [self._object(r) for r in self._rows("SELECT * FROM objects ORDER BY name")]
+
+    @staticmethod
+    def _object(r: dict[str, Any]) -> ObjectRecord:
+        spec = ObjectSpec(name=r["name"], role=r["role"], family=r["family"], sibling=r["sibling"],
+                          mass_kg=r["mass_kg"], friction=r["friction"], mesh_sha256=r["mesh_sha256"],
+                          mesh_format=r["mesh_format"])
+        return ObjectRecord(
+            spec=spec, extents=tuple(r["extents"]) if r["extents"] is not None else None,
+            point_cloud=[tuple(p) for p in r["point_cloud"]] if r["point_cloud"] is not None else None,
+            mesh_path=r["mesh_path"], decomposition_sha256=r["decomposition_sha256"],
+            created_at=r["created_at"])
+
+    def put_feature(self, rec: FeatureRecord) -> None:
+        """Insert or replace the ``rec.descriptor`` feature of a known object."""
+        with self._tx(f"storing the {rec.descriptor} feature of {rec.object_name!r}"):
+            if not self._conn.execute("SELECT 1 FROM objects WHERE name = ?", [rec.object_name]).fetchall():
+                raise UnknownObjectError(
+                    f"object {rec.object_name!r} is not in the memory; put_object before its features")
+            self._conn.execute(
+                "DELETE FROM object_features WHERE object_name = ? AND descriptor = ?",
+                [rec.object_name, rec.descriptor])
+            self._conn.execute(
+                """INSERT INTO object_features (object_name, descriptor, model_version, dim, feature, created_at)
+                   VALUES (?, ?, ?, ?, ?, ?)""",
+                [rec.object_name, rec.descriptor, rec.model_version, len(rec.feature),
+                 list(rec.feature), rec.created_at])
+
+    def get_features(self, descriptor: str, model_version: str | None = None) -> list[FeatureRecord]:
+        """All stored features of one descriptor (optionally one model version), by object name."""
+        params: list[Any] = [descriptor]
+        extra = ""
+        if model_version is not None:
+            extra = "AND model_version = ?"
+            params.append(model_version)
+        rows = self._rows(
+            f"SELECT * FROM object_features WHERE descriptor = ? {extra} ORDER BY object_name", params)
+        return [FeatureRecord(object_name=r["object_name"], descriptor=r["descriptor"],
+                              model_version=r["model_version"], feature=list(r["feature"]),
+                              created_at=r["created_at"]) for r in rows]
+
+    # ------------------------------------------------------------------ procedural memory
+    def put_run_result(self, rec: RunResultRecord) -> None:
+        """Insert or replace the optimised parameters and final scores of a finished run."""
+        with self._tx(f"storing the result of run {rec.run_id!r}"):
+            self._conn.execute("DELETE FROM run_results WHERE run_id = ?", [rec.run_id])
+            self._conn.execute(
+                f"""INSERT INTO run_results (run_id, campaign_id, object_name, condition,
+                        {", ".join(PARAM_NAMES)}, final_scores, final_mean, n_search, created_at)
+                    VALUES ({", ".join("?" for _ in range(4 + len(PARAM_NAMES) + 4))})""",
+                [rec.run_id, rec.campaign_id, rec.object_name, rec.condition,
+                 *(rec.best_params[n] for n in PARAM_NAMES), list(rec.final_scores),
+                 rec.final_mean, rec.n_search, rec.created_at])
+
+    def get_run_result(self, run_id: str) -> RunResultRecord | None:
+        rows = self._rows("SELECT * FROM run_results WHERE run_id = ?", [run_id])
+        return self._run_result(rows[0]) if rows else None
+
+    def run_results(self, object_name: str | None = None) -> list[RunResultRecord]:
+        where, params = ("WHERE object_name = ?", [object_name]) if object_name else ("", [])
+        return [self._run_result(r) for r in self._rows(f"SELECT * FROM run_results {where} ORDER BY run_id", params)]
+
+    @staticmethod
+    def _run_result(r: dict[str, Any]) -> RunResultRecord:
+        return RunResultRecord(
+            run_id=r["run_id"], campaign_id=r["campaign_id"], object_name=r["object_name"],
+            condition=r["condition"], best_params={n: r[n] for n in PARAM_NAMES},
+            final_scores=list(r["final_scores"]), final_mean=r["final_mean"],
+            n_search=r["n_search"], created_at=r["created_at"])
+
+    def put_reduced_bounds(self, rec: ReducedBoundsRecord) -> int:
+        """Append reduced bounds with provenance (history is kept); return the new ``bounds_id``."""
+        with self._tx(f"storing reduced bounds of {rec.object_name!r}"):
+            row = self._conn.execute(
+                """INSERT INTO reduced_bounds (object_name, method, bounds, source_bounds, source_runs,
+                        n_total, n_best, provenance, code_version, created_at)
+                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING bounds_id""",
+                [rec.object_name, rec.method, _bounds_json(rec.bounds), _bounds_json(rec.source_bounds),
+                 list(rec.source_runs), rec.n_total, rec.n_best, _json(rec.provenance),
+                 rec.code_version, rec.created_at]).fetchone()
+        if row is None:
+            raise MemoryStoreError("storing reduced bounds returned no id")
+        return int(row[0])
+
+    def latest_reduced_bounds(self, object_name: str, method: str | None = None) -> ReducedBoundsRecord | None:
+        """The most recent reduced bounds of an object (of one method, or of any)."""
+        params: list[Any] = [object_name]
+        extra = ""
+        if method is not None:
+            extra = "AND method = ?"
+            params.append(method)
+        rows = self._rows(
+            f"""SELECT * FROM reduced_bounds WHERE object_name = ? {extra}
+                ORDER BY created_at DESC, bounds_id DESC LIMIT 1""", params)
+        if not rows:
+            return None
+        r = rows[0]
+        return ReducedBoundsRecord(
+            bounds_id=r["bounds_id"], object_name=r["object_name"], method=r["method"],
+            bounds=_bounds_load(r["bounds"]) or {}, source_bounds=_bounds_load(r["source_bounds"]) or {},
+            source_runs=list(r["source_runs"]), n_total=r["n_total"], n_best=r["n_best"],
+            provenance=json.loads(r["provenance"]), code_version=r["code_version"],
+            created_at=r["created_at"])
+
+    # ------------------------------------------------------------------ read-only access
+    def query(self, sql: str, limit: int = 1000) -> tuple[list[str], list[tuple[Any, ...]], bool]:
+        """Run one read-only statement; return ``(columns, rows, truncated)``.
+
+        Only a single ``SELECT`` (including ``WITH ...``, ``VALUES``, ``FROM t``) is accepted,
+        decided by DuckDB's own parser; anything else raises :class:`ReadOnlyQueryError`. At most
+        ``limit`` rows come back (1 <= limit <= 1,000,000); ``truncated`` says more existed.
+        """
+        if not isinstance(limit, int) or not 1 <= limit <= MAX_QUERY_ROWS:
+            raise ReadOnlyQueryError(f"limit must be an integer in 1..{MAX_QUERY_ROWS}, got {limit!r}")
+        try:
+            stmts = duckdb.extract_statements(sql)
+        except duckdb.Error as e:
+            raise ReadOnlyQueryError(f"the query does not parse: {e}") from e
+        if len(stmts) != 1:
+            raise ReadOnlyQueryError(f"give exactly one statement; got {len(stmts)}")
+        st = stmts[0]
+        if st.type != duckdb.StatementType.SELECT:
+            raise ReadOnlyQueryError(
+                f"only read-only SELECT queries are allowed; this is a {st.type.name} statement")
+        with self._lock:
+            self._check_open()
+            try:
+                rel = self._conn.sql(st.query)
+                cols = list(rel.columns)
+                rows = rel.limit(limit + 1).fetchall()
+            except duckdb.Error as e:
+                raise ReadOnlyQueryError(f"the query failed: {e}") from e
+        truncated = len(rows) > limit
+        return cols, rows[:limit], truncated
+
+    def relations(self) -> dict[str, Literal["table", "view"]]:
+        """Every table and view of the memory (what :meth:`export` accepts)."""
+        rows = self._rows(
+            """SELECT table_name, table_type FROM information_schema.tables
+               WHERE table_catalog = current_database() ORDER BY table_name""")
+        return {r["table_name"]: ("view" if r["table_type"] == "VIEW" else "table") for r in rows}
+
+    def export(self, relation: str, out: str | Path, fmt: Literal["parquet", "csv"] = "parquet",
+               overwrite: bool = False) -> int:
+        """Write a table or view to a Parquet or CSV file with DuckDB ``COPY``; return the row count."""
+        known = self.relations()
+        if relation not in known:
+            raise MemoryStoreError(f"no table or view {relation!r}; choose one of {sorted(known)}")
+        if fmt not in ("parquet", "csv"):
+            raise MemoryStoreError(f"unknown export format {fmt!r}; use 'parquet' or 'csv'")
+        out = Path(out)
+        if out.exists() and not overwrite:
+            raise MemoryStoreError(f"{out} exists; remove it or pass overwrite=True (--force)")
+        if not out.parent.is_dir():
+            raise MemoryStoreError(f"directory {out.parent} does not exist")
+        target = str(out).replace("'", "''")
+        opts = "FORMAT parquet" if fmt == "parquet" else "FORMAT csv, HEADER true"
+        with self._lock, self._translate(f"exporting {relation} to {out}"):
+            self._check_open()
+            self._conn.execute(f"COPY (SELECT * FROM \"{relation}\") TO '{target}' ({opts})")
+            n = self._conn.execute(f"SELECT count(*) FROM \"{relation}\"").fetchone()
+        return int(n[0]) if n else 0
