@@ -1,0 +1,114 @@
+"""Every Zenoh key expression bofarm uses, built (and parsed) here and nowhere else.
+
+Layout (``v1`` is the protocol generation; see docs/protocol.md)::
+
+    bofarm/v1/worker/{worker_id}/slot/{i}/job          queryable of one worker slot (a job = a get)
+    bofarm/v1/liveliness/worker/{worker_id}/slots/{n}  liveliness token of a worker with n slots
+    bofarm/v1/asset/{sha256}                           queryable of the coordinator's AssetServer
+    bofarm/v1/control/{submit,cancel,status,list,query} the coordinator's control queryables
+
+Identifiers are checked before they go into a key: a ``/``, ``*``, ``$`` or ``?`` in a worker id
+would silently change what the key matches.
+"""
+
+from __future__ import annotations
+
+import re
+
+from shared.errors import ProtocolError
+
+PREFIX = "bofarm/v1"
+
+_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
+
+CONTROL_NAMES = ("submit", "cancel", "status", "list", "query")
+
+
+def check_id(value: str, what: str = "worker id") -> str:
+    """``value`` if it is a safe key chunk (letters, digits, ``_.-``, 1..128 chars)."""
+    if not isinstance(value, str) or not _ID.match(value):
+        raise ProtocolError(
+            f"{what} {value!r} is not usable in a key: use 1-128 letters, digits, '_', '.' or '-'"
+        )
+    return value
+
+
+def check_sha256(value: str) -> str:
+    if not isinstance(value, str) or not _SHA256.match(value):
+        raise ProtocolError(f"{value!r} is not a sha256 hex digest (64 lowercase hex characters)")
+    return value
+
+
+# --- worker slots ---------------------------------------------------------------------------
+def slot_job(worker_id: str, slot: int) -> str:
+    """Key of the queryable of slot ``slot`` of ``worker_id``; a job is a get on it."""
+    if not isinstance(slot, int) or slot < 0:
+        raise ProtocolError(f"slot {slot!r} must be a non-negative integer")
+    return f"{PREFIX}/worker/{check_id(worker_id)}/slot/{slot}/job"
+
+
+def worker_slot_jobs(worker_id: str) -> str:
+    """Key expression matching every slot of ``worker_id`` (the worker's one queryable)."""
+    return f"{PREFIX}/worker/{check_id(worker_id)}/slot/*/job"
+
+
+def parse_slot_job(key: str) -> tuple[str, int]:
+    """``(worker_id, slot)`` of a :func:`slot_job` key."""
+    parts = str(key).split("/")
+    if len(parts) != 7 or "/".join(parts[:3]) != f"{PREFIX}/worker" or parts[4] != "slot" or parts[6] != "job":
+        raise ProtocolError(f"{key!r} is not a slot job key ({PREFIX}/worker/ID/slot/N/job)")
+    try:
+        slot = int(parts[5])
+    except ValueError:
+        raise ProtocolError(f"{key!r}: slot {parts[5]!r} is not an integer") from None
+    return check_id(parts[3]), slot
+
+
+# --- liveliness -----------------------------------------------------------------------------
+LIVELINESS_WORKERS = f"{PREFIX}/liveliness/worker/**"
+
+
+def worker_liveliness(worker_id: str, slots: int) -> str:
+    """Liveliness token key of a worker; it carries the worker id and its slot count."""
+    if not isinstance(slots, int) or slots < 1:
+        raise ProtocolError(f"slots {slots!r} must be a positive integer")
+    return f"{PREFIX}/liveliness/worker/{check_id(worker_id)}/slots/{slots}"
+
+
+def parse_worker_liveliness(key: str) -> tuple[str, int]:
+    """``(worker_id, slots)`` of a :func:`worker_liveliness` key."""
+    parts = str(key).split("/")
+    if len(parts) != 7 or "/".join(parts[:4]) != f"{PREFIX}/liveliness/worker" or parts[5] != "slots":
+        raise ProtocolError(f"{key!r} is not a worker liveliness key")
+    try:
+        slots = int(parts[6])
+    except ValueError:
+        raise ProtocolError(f"{key!r}: slot count {parts[6]!r} is not an integer") from None
+    if slots < 1:
+        raise ProtocolError(f"{key!r}: slot count must be positive")
+    return check_id(parts[4]), slots
+
+
+# --- assets ---------------------------------------------------------------------------------
+ASSETS = f"{PREFIX}/asset/*"
+
+
+def asset(sha256: str) -> str:
+    """Key of one content-addressed asset (mesh bytes) served by the coordinator."""
+    return f"{PREFIX}/asset/{check_sha256(sha256)}"
+
+
+def parse_asset(key: str) -> str:
+    parts = str(key).split("/")
+    if len(parts) != 4 or "/".join(parts[:3]) != f"{PREFIX}/asset":
+        raise ProtocolError(f"{key!r} is not an asset key ({PREFIX}/asset/SHA256)")
+    return check_sha256(parts[3])
+
+
+# --- control (used by the coordinator service and the CLI) ------------------------------------
+def control(name: str) -> str:
+    """Key of one control queryable of the coordinator (``submit``, ``cancel``, ...)."""
+    if name not in CONTROL_NAMES:
+        raise ProtocolError(f"unknown control endpoint {name!r}; known: {', '.join(CONTROL_NAMES)}")
+    return f"{PREFIX}/control/{name}"

@@ -1,0 +1,210 @@
+"""Typed, versioned wire messages of the farm, encoded as JSON and decoded in one place.
+
+Every message is a frozen pydantic model with a ``kind`` literal (its discriminator) and a
+protocol version ``v``. :func:`decode` is the only way bytes become a message: it checks, in
+this order, that the bytes are JSON (``NaN``/``Infinity`` refused), that they are an object with
+an integer ``v`` equal to :data:`PROTOCOL_VERSION`, that ``kind`` is known, and that the fields
+validate; any failure is a :class:`~shared.errors.ProtocolError` that says which. No pickles.
+
+Other modules add message kinds with :func:`register` (the coordinator's control messages live
+in ``shared/protocol_control.py``) and they are decoded by the same :func:`decode`.
+
+Messages and where they travel (details in docs/protocol.md):
+
+- :class:`Job` — coordinator -> worker slot, as the payload of a Zenoh ``get`` on
+  ``keys.slot_job(worker, slot)``;
+- :class:`JobResult` — the reply to that get (the reply *is* the result);
+- :class:`JobRejected` — the reply when the worker could not accept the job at all (undecodable,
+  wrong slot); the attempt is failed and re-dispatched;
+- :class:`AssetMissing` — the error reply of the AssetServer for an unknown hash.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
+
+import pydantic_core
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+
+from shared.errors import ProtocolError
+from shared.evaluation import EvalOutcome, EvalRequest, EvalStatus
+from shared.objects import ObjectSpec
+
+#: Bumped on any incompatible change of a message; a peer with another version is refused.
+PROTOCOL_VERSION = 1
+
+_REGISTRY: dict[str, type[Message]] = {}
+
+M = TypeVar("M", bound="Message")
+
+
+class Message(BaseModel):
+    """Base of every wire message: ``v`` (protocol version) and ``kind`` (discriminator)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    v: int = PROTOCOL_VERSION
+    kind: str
+
+    KIND: ClassVar[str] = ""
+
+    def encode(self) -> bytes:
+        """The JSON bytes of this message (what goes on the wire)."""
+        return self.model_dump_json().encode()
+
+
+def register(cls: type[M]) -> type[M]:
+    """Class decorator: make ``cls`` decodable by :func:`decode` under its ``kind`` literal."""
+    field = cls.model_fields.get("kind")
+    default = field.default if field is not None else None
+    if not isinstance(default, str) or not default:
+        raise TypeError(f"{cls.__name__} needs a `kind: Literal[...] = '...'` field")
+    if default in _REGISTRY and _REGISTRY[default] is not cls:
+        raise TypeError(f"message kind {default!r} registered twice ({_REGISTRY[default].__name__}, {cls.__name__})")
+    cls.KIND = default
+    _REGISTRY[default] = cls
+    return cls
+
+
+def known_kinds() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+# --- messages ---------------------------------------------------------------------------------
+class _JobIds(Message):
+    """Identity of one dispatch of one evaluation; echoed by the result."""
+
+    campaign_id: str = Field(min_length=1, max_length=256)
+    run_id: str = Field(min_length=1, max_length=256)
+    iteration: int = Field(ge=0)
+    job_id: str = Field(min_length=1, max_length=512)
+    attempt_id: int = Field(ge=1)
+
+
+@register
+class Job(_JobIds):
+    """One evaluation for one worker slot: the payload of the coordinator's get.
+
+    ``deadline_s`` is the coordinator's lease for this attempt, in seconds from when it sent the
+    job: past it the coordinator re-dispatches and rejects a late reply. The worker evaluates
+    with the limit ``min(request.settings.time_limit_s, deadline_s)``. ``obj`` carries the
+    object's physical properties when the coordinator knows them (else the worker's evaluator
+    looks the object up by name in the built-in catalogue); its mesh travels separately, by hash
+    (``keys.asset``).
+    """
+
+    kind: Literal["job"] = "job"
+    request: EvalRequest
+    obj: ObjectSpec | None = None
+    deadline_s: float = Field(gt=0, le=7 * 24 * 3600)
+
+    @property
+    def time_limit_s(self) -> float:
+        return min(self.request.settings.time_limit_s, self.deadline_s)
+
+
+@register
+class JobResult(_JobIds):
+    """The reply to a :class:`Job` get.
+
+    ``disposition`` is ``done`` (``outcome`` is the evaluation's outcome — OK, FAILED or TIMEOUT,
+    all of which are data) or ``handed_back`` (the worker gave the job back unevaluated, e.g. on
+    SIGTERM or because the slot was busy; ``outcome`` is None, ``reason`` says why; the
+    dispatcher re-dispatches it without counting a failure). ``params`` echoes the job's
+    parameters so that a result can be checked against the job it claims to answer.
+    """
+
+    kind: Literal["result"] = "result"
+    worker_id: str = Field(min_length=1, max_length=128)
+    slot: int = Field(ge=0)
+    params: dict[str, float]
+    disposition: Literal["done", "handed_back"] = "done"
+    outcome: EvalOutcome | None = None
+    reason: str | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> JobResult:
+        if self.disposition == "done":
+            if self.outcome is None:
+                raise ValueError("a 'done' result needs an outcome")
+            if self.outcome.status is EvalStatus.OK and self.outcome.score is None:
+                raise ValueError("an OK outcome needs a score")
+            if self.outcome.status is not EvalStatus.OK and self.outcome.score is not None:
+                raise ValueError(f"a {self.outcome.status.value} outcome must not carry a score")
+        elif self.outcome is not None:
+            raise ValueError("a 'handed_back' result must not carry an outcome")
+        bad = [k for k, x in self.params.items() if not math.isfinite(x)]
+        if bad:
+            raise ValueError(f"echoed parameters {bad} are not finite")
+        return self
+
+
+@register
+class JobRejected(Message):
+    """The worker could not take the job at all (undecodable, wrong version, unknown slot)."""
+
+    kind: Literal["job_rejected"] = "job_rejected"
+    worker_id: str
+    reason: str
+    job_id: str | None = None
+    attempt_id: int | None = None
+
+
+@register
+class AssetMissing(Message):
+    """Error reply of the AssetServer: the hash is unknown or could not be read."""
+
+    kind: Literal["asset_missing"] = "asset_missing"
+    sha256: str
+    reason: str
+
+
+#: The discriminated union of this module's messages (control messages are added by register()).
+CoreMessage = Annotated[Union[Job, JobResult, JobRejected, AssetMissing], Field(discriminator="kind")]
+CORE_ADAPTER: TypeAdapter[Any] = TypeAdapter(CoreMessage)
+
+
+# --- decoding ---------------------------------------------------------------------------------
+def _short(data: bytes, n: int = 120) -> str:
+    s = data[:n].decode("utf-8", "replace")
+    return s + ("..." if len(data) > n else "")
+
+
+def decode(data: bytes | bytearray | memoryview | str, expect: type[M] | None = None) -> Message:
+    """Bytes -> the message they encode; :class:`ProtocolError` if malformed.
+
+    ``expect``: if given, the message must be of that class (else ProtocolError), which lets a
+    caller write ``job = decode(payload, Job)``.
+    """
+    if isinstance(data, str):
+        data = data.encode()
+    raw = bytes(data)
+    try:
+        obj = pydantic_core.from_json(raw, allow_inf_nan=False)
+    except ValueError as e:
+        raise ProtocolError(f"message is not valid JSON ({e}): {_short(raw)!r}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"message must be a JSON object, got {type(obj).__name__}: {_short(raw)!r}")
+    v = obj.get("v")
+    if not isinstance(v, int) or isinstance(v, bool):
+        raise ProtocolError(f"message has no integer protocol version 'v': {_short(raw)!r}")
+    if v != PROTOCOL_VERSION:
+        raise ProtocolError(
+            f"message has protocol version {v}, this side speaks {PROTOCOL_VERSION}; "
+            "upgrade the older of coordinator and worker so both run the same bofarm version"
+        )
+    kind = obj.get("kind")
+    cls = _REGISTRY.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ProtocolError(f"unknown message kind {kind!r}; known kinds: {', '.join(known_kinds())}")
+    try:
+        msg = cls.model_validate(obj)
+    except ValidationError as e:
+        errs = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc']) or '(message)'}: {err['msg']}" for err in e.errors()[:5]
+        )
+        raise ProtocolError(f"invalid {kind!r} message: {errs}") from None
+    if expect is not None and not isinstance(msg, expect):
+        raise ProtocolError(f"expected a {expect.KIND!r} message, got {kind!r}")
+    return msg

@@ -1,0 +1,151 @@
+"""Zenoh configuration of every bofarm process, built in one place.
+
+:class:`TransportConfig` is a small pydantic model (what a user may set on the command line or in
+a file) that :meth:`TransportConfig.to_zenoh` turns into a ``zenoh.Config``. The defaults encode
+what was measured on this project's machines:
+
+- multicast and gossip scouting are **off**: endpoints are always explicit
+  (``tcp/HOST:7447``), so tests on loopback are hermetic and nothing is discovered by accident;
+- ``scouting/delay`` is 0 on a router (otherwise opening it waits ~500 ms for scouting);
+- the connect retry period is 0.5 s (Zenoh's default backs off to ~4 s), so workers reconnect
+  within about half a second after a coordinator restart;
+- the lease is Zenoh's 10 s; it is a property of the *silent* side: a frozen process (SIGSTOP)
+  is dropped by its peers about ``lease - 0.5 s`` after it stops, using the lease *it* announced.
+
+Issue 8 adds TLS and authentication: they go into this model (``tls_*``/``auth_*`` fields) and
+into :meth:`to_zenoh`, so no caller changes.
+
+``zenoh`` is imported lazily (inside :meth:`to_zenoh`/:func:`open_session`) so that importing
+``shared`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from enum import Enum
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from shared.errors import TransportError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import zenoh
+
+#: ``proto/address`` of a Zenoh endpoint, e.g. ``tcp/127.0.0.1:7447`` or ``tcp/[::]:7447``.
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+
+
+class Mode(str, Enum):
+    ROUTER = "router"
+    CLIENT = "client"
+    PEER = "peer"
+
+
+class TransportConfig(BaseModel):
+    """Zenoh settings of one process (coordinator = router, worker/CLI = client)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    mode: Mode = Mode.CLIENT
+    listen: tuple[str, ...] = Field(default=(), description="endpoints to listen on (router)")
+    connect: tuple[str, ...] = Field(default=(), description="endpoints to connect to")
+    multicast_scouting: bool = Field(False, description="discover peers by UDP multicast (off: explicit endpoints)")
+    connect_retry_s: float = Field(0.5, gt=0, le=60, description="period between (re)connection attempts")
+    connect_timeout_s: float | None = Field(
+        10.0, description="give up opening if not connected after this long; None = keep trying forever"
+    )
+    lease_s: float = Field(10.0, ge=0.5, le=3600, description="Zenoh transport lease this process announces")
+    keep_alive: int = Field(4, ge=1, le=100, description="keep-alive messages per lease")
+    # Issue 8 adds: tls_root_ca, tls_cert, tls_key, auth_user, auth_password_file, ...
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [e for e in v if not _ENDPOINT.match(e)]
+        if bad:
+            raise ValueError(
+                f"endpoints {bad} are not Zenoh endpoints; write them like 'tcp/127.0.0.1:7447'"
+            )
+        return v
+
+    @classmethod
+    def router(cls, listen: str | list[str] | tuple[str, ...], **kw: Any) -> TransportConfig:
+        """A coordinator/router listening on ``listen`` (e.g. ``tcp/0.0.0.0:7447``)."""
+        eps = (listen,) if isinstance(listen, str) else tuple(listen)
+        return cls(mode=Mode.ROUTER, listen=eps, **kw)
+
+    @classmethod
+    def client(cls, connect: str | list[str] | tuple[str, ...], **kw: Any) -> TransportConfig:
+        """A worker/CLI client connecting to the router at ``connect``."""
+        eps = (connect,) if isinstance(connect, str) else tuple(connect)
+        return cls(mode=Mode.CLIENT, connect=eps, **kw)
+
+    def to_json5(self) -> dict[str, Any]:
+        """The Zenoh config entries this model sets (key path -> JSON value)."""
+        retry_ms = int(round(self.connect_retry_s * 1000))
+        retry = {"period_init_ms": retry_ms, "period_max_ms": retry_ms, "period_increase_factor": 1.0}
+        out: dict[str, Any] = {
+            "mode": self.mode.value,
+            "scouting/multicast/enabled": self.multicast_scouting,
+            "scouting/gossip/enabled": self.mode is not Mode.CLIENT and self.multicast_scouting,
+            "transport/link/tx/lease": int(round(self.lease_s * 1000)),
+            "transport/link/tx/keep_alive": self.keep_alive,
+            "connect/retry": retry,
+            "listen/retry": retry,
+        }
+        if self.mode is Mode.ROUTER:
+            out["scouting/delay"] = 0
+        if self.listen or self.mode is Mode.ROUTER:
+            out["listen/endpoints"] = list(self.listen)
+        if self.connect:
+            out["connect/endpoints"] = list(self.connect)
+            out["connect/timeout_ms"] = (
+                -1 if self.connect_timeout_s is None else int(round(self.connect_timeout_s * 1000))
+            )
+            out["connect/exit_on_failure"] = self.mode is Mode.CLIENT
+        return out
+
+    def to_zenoh(self) -> zenoh.Config:
+        """A fresh ``zenoh.Config`` with these settings."""
+        import zenoh
+
+        conf = zenoh.Config()
+        for key, value in self.to_json5().items():
+            try:
+                conf.insert_json5(key, json.dumps(value))
+            except Exception as e:  # zenoh raises ZError; translate once here
+                raise TransportError(f"Zenoh rejected config {key}={value!r}: {e}") from e
+        return conf
+
+
+def open_session(config: TransportConfig) -> zenoh.Session:
+    """Open a Zenoh session; a failure becomes a :class:`TransportError` that says what to check.
+
+    The caller must close it (``with open_session(c) as s:`` or ``finally: s.close()``): a
+    process only exits once its Zenoh session is closed.
+    """
+    import zenoh
+
+    try:
+        return zenoh.open(config.to_zenoh())
+    except TransportError:
+        raise
+    except Exception as e:  # ZError
+        where = ", ".join(config.listen or config.connect) or "(no endpoint)"
+        raise TransportError(
+            f"could not open a Zenoh {config.mode.value} session on {where}: {e}. "
+            "Check that the address is right, the port is free (router) or the coordinator "
+            "is running and reachable (client)."
+        ) from e
+
+
+def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
+    """A ``tcp/HOST:PORT`` endpoint on a currently free port (for tests and ``farm demo``)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        port = s.getsockname()[1]
+    return f"tcp/{host}:{port}"
