@@ -90,6 +90,11 @@ class SetupDone:
 
 
 @dataclass(frozen=True)
+class Resumed(SetupDone):
+    """A restarted coordinator restores the run from its stored BO state snapshot (from NEW)."""
+
+
+@dataclass(frozen=True)
 class SetupFailed:
     reason: str
 
@@ -130,7 +135,7 @@ class Cancel:
     pass
 
 
-Event = Start | SourcesDone | SetupDone | SetupFailed | AskPermit | Proposed | AskFailed | ResultArrived | JobPoisoned | Cancel
+Event = Start | SourcesDone | SetupDone | Resumed | SetupFailed | AskPermit | Proposed | AskFailed | ResultArrived | JobPoisoned | Cancel
 
 
 # --- commands --------------------------------------------------------------------------------
@@ -241,14 +246,15 @@ class RunMachine:
         return self.state is RunState.READY
 
     def next_ask_size(self) -> int:
-        """How many points the next ask requests: the rest of the current phase, or ``batch_size``
-        infill points. Depends only on how many evaluations were told, never on timing."""
+        """How many points the next ask requests: the whole initial design in the initial phase,
+        ``batch_size`` infill points, the whole final phase (the engine caps an ask at the end of
+        its phase). Depends only on the engine's phase, never on timing."""
         b = self.spec.budget
-        if self.told < b.n_init:
-            return b.n_init - self.told
-        if self.told < b.n_init + b.n_infill:
-            return min(self.spec.batch_size, b.n_init + b.n_infill - self.told)
-        return max(1, b.total - self.told)
+        if self.phase == "initial":
+            return b.n_init
+        if self.phase == "infill":
+            return self.spec.batch_size
+        return b.n_final
 
     # -- the transition function ----------------------------------------------------------
     def handle(self, event: Event) -> list[Command]:
@@ -262,6 +268,7 @@ class RunMachine:
             Start: self._start,
             SourcesDone: self._sources_done,
             SetupDone: self._setup_done,
+            Resumed: self._setup_done,
             SetupFailed: self._setup_failed,
             AskPermit: self._ask_permit,
             Proposed: self._proposed,
@@ -296,7 +303,10 @@ class RunMachine:
         return [Setup(self.run_id, self.spec)]
 
     def _setup_done(self, ev: SetupDone) -> list[Command]:
-        self._require(ev, RunState.PREPARING)
+        if isinstance(ev, Resumed):
+            self._require(ev, RunState.NEW)
+        else:
+            self._require(ev, RunState.PREPARING)
         self.bo = ev.bo
         self.source = ev.source
         self.message = ev.message
@@ -304,7 +314,7 @@ class RunMachine:
         self.best = ev.best
         self.phase = _phase_name(ev.bo.phase)
         cmds: list[Command] = []
-        if ev.told == 0 and not pending_proposals(ev.bo):
+        if not isinstance(ev, Resumed):
             cmds.append(Started(self.run_id, ev.bo.to_state(), ev.source))
         if self.phase in ("done", "aborted"):
             return cmds + self._finish()

@@ -2,9 +2,9 @@
 
 Each request is a Zenoh ``get`` on one of the ``bofarm/v1/control/{submit,cancel,status,list,query}``
 keys (see :mod:`shared.keys`); the coordinator's queryable answers with exactly one reply message.
-Messages are typed, versioned pydantic models with a ``kind`` literal, gathered in one
-discriminated union and decoded in one place (:func:`decode_control`), in the same style as
-:mod:`shared.protocol`. JSON on the wire, never pickles.
+Messages are typed, versioned pydantic models with a ``kind`` literal, registered with
+:func:`shared.protocol.register` and decoded by the same :func:`shared.protocol.decode`
+(:func:`decode_request`/:func:`decode_reply` add the checks of the control endpoints). JSON on the wire, never pickles.
 
 Every reply carries ``ok`` and, when ``ok`` is false, an ``error`` that says what is wrong and what
 to do: a bad campaign file is refused with its field errors and the running campaigns carry on.
@@ -12,26 +12,23 @@ to do: a bad campaign file is refused with its field errors and the running camp
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
 from shared.errors import ProtocolError
-
-#: Version of the control protocol; bump on any incompatible change.
-CONTROL_VERSION = 1
+from shared.protocol import Message, decode, register
 
 #: Largest control payload the coordinator accepts (a campaign file, an SQL string).
 MAX_CONTROL_BYTES = 1 << 20
 
 
-class _Msg(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    v: Literal[1] = CONTROL_VERSION
+class _Msg(Message):
+    """Base of the control messages (``v`` and ``kind`` come from :class:`shared.protocol.Message`)."""
 
 
 # --- requests --------------------------------------------------------------------------------
+@register
 class SubmitRequest(_Msg):
     """Queue a campaign. ``text`` is the campaign file's content, parsed by the coordinator."""
 
@@ -41,11 +38,13 @@ class SubmitRequest(_Msg):
     filename: str | None = None
 
 
+@register
 class CancelRequest(_Msg):
     kind: Literal["cancel"] = "cancel"
     campaign_id: str
 
 
+@register
 class StatusRequest(_Msg):
     """Status of one campaign (``campaign_id``) or of every campaign (None)."""
 
@@ -53,10 +52,12 @@ class StatusRequest(_Msg):
     campaign_id: str | None = None
 
 
+@register
 class ListRequest(_Msg):
     kind: Literal["list"] = "list"
 
 
+@register
 class QueryRequest(_Msg):
     """A single read-only SQL statement over the memory; at most ``limit`` rows come back."""
 
@@ -112,6 +113,7 @@ class WorkerInfo(BaseModel):
     last_seen_s: float | None = None  # seconds since the worker was last heard of
 
 
+@register
 class SubmitReply(_Msg):
     kind: Literal["submit_reply"] = "submit_reply"
     ok: bool
@@ -120,6 +122,7 @@ class SubmitReply(_Msg):
     error: str | None = None
 
 
+@register
 class CancelReply(_Msg):
     kind: Literal["cancel_reply"] = "cancel_reply"
     ok: bool
@@ -127,6 +130,7 @@ class CancelReply(_Msg):
     error: str | None = None
 
 
+@register
 class StatusReply(_Msg):
     kind: Literal["status_reply"] = "status_reply"
     ok: bool
@@ -136,6 +140,7 @@ class StatusReply(_Msg):
     error: str | None = None
 
 
+@register
 class ListReply(_Msg):
     kind: Literal["list_reply"] = "list_reply"
     ok: bool
@@ -143,6 +148,7 @@ class ListReply(_Msg):
     error: str | None = None
 
 
+@register
 class QueryReply(_Msg):
     kind: Literal["query_reply"] = "query_reply"
     ok: bool
@@ -152,6 +158,7 @@ class QueryReply(_Msg):
     error: str | None = None
 
 
+@register
 class ErrorReply(_Msg):
     """The answer to a request that could not even be decoded."""
 
@@ -160,31 +167,11 @@ class ErrorReply(_Msg):
     error: str
 
 
-ControlRequest = Annotated[
-    SubmitRequest | CancelRequest | StatusRequest | ListRequest | QueryRequest, Field(discriminator="kind")
-]
-ControlReply = Annotated[
-    SubmitReply | CancelReply | StatusReply | ListReply | QueryReply | ErrorReply, Field(discriminator="kind")
-]
-ControlMessage = Annotated[
-    SubmitRequest
-    | CancelRequest
-    | StatusRequest
-    | ListRequest
-    | QueryRequest
-    | SubmitReply
-    | CancelReply
-    | StatusReply
-    | ListReply
-    | QueryReply
-    | ErrorReply,
-    Field(discriminator="kind"),
-]
+ControlRequest = SubmitRequest | CancelRequest | StatusRequest | ListRequest | QueryRequest
+ControlReply = SubmitReply | CancelReply | StatusReply | ListReply | QueryReply | ErrorReply
 
-_ADAPTER: TypeAdapter[Any] = TypeAdapter(ControlMessage)
-
-#: The reply kind expected for each request kind.
-REPLY_FOR: dict[str, type[BaseModel]] = {
+#: The reply class expected for each request kind.
+REPLY_FOR: dict[str, type[Message]] = {
     "submit": SubmitReply,
     "cancel": CancelReply,
     "status": StatusReply,
@@ -192,30 +179,35 @@ REPLY_FOR: dict[str, type[BaseModel]] = {
     "query": QueryReply,
 }
 
+_REQUESTS = (SubmitRequest, CancelRequest, StatusRequest, ListRequest, QueryRequest)
 
-def encode_control(msg: BaseModel) -> bytes:
+
+def encode_control(msg: Message) -> bytes:
     """Serialise a control message to JSON bytes."""
-    return msg.model_dump_json().encode()
+    return msg.encode()
 
 
-def decode_control(data: bytes | bytearray | memoryview | str) -> Any:
-    """Decode one control message (request or reply) from JSON bytes.
+def decode_request(data: bytes | bytearray | memoryview | str, endpoint: str | None = None) -> ControlRequest:
+    """Decode a control request with :func:`shared.protocol.decode`; ``endpoint`` (the control
+    key's last chunk, e.g. ``"submit"``) must match the request's kind when given.
 
-    Raises :class:`ProtocolError` naming the problem (size, JSON, unknown kind, wrong version,
-    bad field) — never a bare pydantic or JSON error.
+    Raises :class:`ProtocolError` naming the problem (size, JSON, version, kind, field).
     """
-    raw = bytes(data) if not isinstance(data, str) else data.encode()
-    if len(raw) > MAX_CONTROL_BYTES + 4096:
-        raise ProtocolError(f"control message of {len(raw)} bytes is larger than {MAX_CONTROL_BYTES} bytes")
-    try:
-        return _ADAPTER.validate_json(raw)
-    except ValidationError as e:
-        raise ProtocolError(f"malformed control message: {_short(e)}") from e
+    size = len(data) if not isinstance(data, str) else len(data.encode())
+    if size > MAX_CONTROL_BYTES + 4096:
+        raise ProtocolError(f"control message of {size} bytes is larger than {MAX_CONTROL_BYTES} bytes")
+    msg = decode(data)
+    if not isinstance(msg, _REQUESTS):
+        raise ProtocolError(f"{msg.kind!r} is not a control request; send one of: {', '.join(REPLY_FOR)}")
+    if endpoint is not None and msg.kind != endpoint:
+        raise ProtocolError(f"a {msg.kind!r} request was sent to the {endpoint!r} endpoint")
+    return msg
 
 
-def _short(e: ValidationError) -> str:
-    parts = []
-    for err in e.errors()[:5]:
-        loc = ".".join(str(x) for x in err["loc"]) or "<message>"
-        parts.append(f"{loc}: {err['msg']}")
-    return "; ".join(parts)
+def decode_reply(data: bytes | bytearray | memoryview | str, request_kind: str) -> ControlReply:
+    """Decode the coordinator's reply to a ``request_kind`` request (or an :class:`ErrorReply`)."""
+    msg = decode(data)
+    want = REPLY_FOR[request_kind]
+    if not isinstance(msg, want | ErrorReply):
+        raise ProtocolError(f"expected a {want.KIND!r} reply, got {msg.kind!r}")
+    return msg

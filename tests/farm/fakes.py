@@ -38,7 +38,8 @@ class FakeResult:
 class FakeBO:
     """Ask/tell engine with the BORun interface: random points, the final phase repeats the best."""
 
-    def __init__(self, n_init: int = 3, n_infill: int = 2, n_final: int = 2, seed: int = 0) -> None:
+    def __init__(self, n_init: int = 3, n_infill: int = 2, n_final: int = 2, seed: int = 0, dim: int = 9) -> None:
+        self.dim = dim
         self.n_init, self.n_infill, self.n_final = n_init, n_infill, n_final
         self.rng = np.random.default_rng(seed)
         self.asked: dict[int, FakeProposal] = {}
@@ -81,7 +82,7 @@ class FakeBO:
                 best = max(done, key=lambda i: done[i]) if done else 0
                 params = dict(self.asked[best].params)
             else:
-                params = {"p1": float(self.rng.uniform()), "p2": float(self.rng.uniform())}
+                params = {f"p{j}": float(self.rng.uniform()) for j in range(1, self.dim + 1)}
             p = FakeProposal(it, ph, params)
             self.asked[it] = p
             out.append(p)
@@ -119,3 +120,110 @@ class FakeBO:
         bo.scores = {int(i): s for i, s in state["scores"].items()}
         bo.rng.bit_generator.state = state["rng"]
         return bo
+
+
+# --- dispatcher ------------------------------------------------------------------------------
+import hashlib  # noqa: E402
+import queue  # noqa: E402
+from collections import deque  # noqa: E402
+
+
+def trivial_score(params: dict[str, float], seed: int) -> float:
+    """Deterministic score in [0, 100] from (params, seed)."""
+    blob = repr((sorted((k, round(v, 12)) for k, v in params.items()), seed)).encode()
+    return int.from_bytes(hashlib.sha256(blob).digest()[:4], "big") % 10001 / 100.0
+
+
+@dataclass(frozen=True)
+class JobSpec:
+    job_id: str
+    campaign_id: str
+    run_id: str
+    iteration: int
+    request: Any
+    timeout_s: float
+    priority: int = 0
+    obj: Any = None
+
+
+@dataclass(frozen=True)
+class JobDone:
+    job_id: str
+    attempt_id: int
+    worker_id: str
+    outcome: Any
+
+
+@dataclass(frozen=True)
+class JobFailed:
+    job_id: str
+    attempt_id: int
+    worker_id: str
+    reason: str
+    poisoned: bool
+
+
+@dataclass
+class FakeWorker:
+    worker_id: str
+    slots: int
+    busy: int = 0
+    done: int = 0
+    failures: int = 0
+    last_seen: float = 0.0
+
+
+class FakeDispatcher:
+    """In-process stand-in for coordinator.dispatch.Dispatcher: ``work()`` evaluates every
+    in-flight job with :func:`trivial_score` and emits JobDone events."""
+
+    def __init__(self, slots: int = 2) -> None:
+        self.events: queue.Queue[Any] = queue.Queue()
+        self.slots = slots
+        self.waiting: deque[Any] = deque()
+        self.inflight: list[Any] = []
+        self.submitted: list[Any] = []
+        self.cancelled: list[str] = []
+        self.worker = FakeWorker("fake-w1", slots)
+        self.fail_next: set[str] = set()
+
+    def submit(self, job: Any) -> None:
+        self.submitted.append(job)
+        self.waiting.append(job)
+
+    def cancel(self, job_ids: Any) -> None:
+        ids = set(job_ids)
+        self.cancelled.extend(ids)
+        self.waiting = deque(j for j in self.waiting if j.job_id not in ids)
+        self.inflight = [j for j in self.inflight if j.job_id not in ids]
+
+    def _fill(self) -> None:
+        while self.waiting and len(self.inflight) < self.slots:
+            self.inflight.append(self.waiting.popleft())
+
+    def free_slots(self) -> int:
+        self._fill()
+        return self.slots - len(self.inflight)
+
+    def queued(self) -> int:
+        return len(self.waiting)
+
+    def workers(self) -> list[FakeWorker]:
+        return [self.worker]
+
+    def work(self) -> int:
+        from shared.evaluation import EvalOutcome, EvalStatus
+
+        self._fill()
+        n = 0
+        for job in self.inflight:
+            if job.job_id in self.fail_next:
+                self.fail_next.discard(job.job_id)
+                self.events.put(JobFailed(job.job_id, 3, self.worker.worker_id, "worker lost", True))
+            else:
+                out = EvalOutcome(status=EvalStatus.OK, score=trivial_score(job.request.params, job.request.seed), evaluator="fake")
+                self.events.put(JobDone(job.job_id, 1, self.worker.worker_id, out))
+            self.worker.done += 1
+            n += 1
+        self.inflight = []
+        return n

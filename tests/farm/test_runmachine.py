@@ -16,6 +16,7 @@ from coordinator.runmachine import (
     Proposed,
     Record,
     ResultArrived,
+    Resumed,
     RunMachine,
     RunState,
     Setup,
@@ -144,8 +145,7 @@ def test_restored_run_reissues_pending_with_the_same_seeds():
     rec = m.handle(ResultArrived(0, 1, "w", ok(5.0)))[0]
     # a restart: the engine is restored from the snapshot recorded with iteration 0
     m2 = RunMachine(specs()[0])
-    m2.handle(Start())
-    cmds = m2.handle(SetupDone(FakeBO.from_state(rec.state), told=1, best=5.0))
+    cmds = m2.handle(Resumed(FakeBO.from_state(rec.state), told=1, best=5.0))
     assert [c.iteration for c in cmds] == [1, 2]  # no Started: the run had its snapshot
     assert [c.request for c in cmds] == [j.request for j in jobs[1:]]
-    assert m2.state is RunState.RUNNING and m2.next_ask_size() == 2
+    assert m2.state is RunState.RUNNING

@@ -1,0 +1,1061 @@
+"""The coordinator process: queued campaigns, their BO runs, scheduling onto worker slots, resume.
+
+Two layers:
+
+- :class:`Coordinator` — the service loop. One thread owns every piece of state (campaigns,
+  :class:`~coordinator.runmachine.RunMachine` per run, the :class:`~coordinator.scheduler.Scheduler`)
+  and drains one inbox: dispatcher events (forwarded from ``Dispatcher.events``), set-ups and
+  proposals computed on the proposal executor, and control requests. It executes the machines'
+  commands: GP fits + CMA-ES (``BORun.ask``, ~0.1 s) and meta-learning set-ups run on a
+  :class:`~concurrent.futures.ThreadPoolExecutor`, never on the loop, so dispatch never stalls;
+  results go to the memory with the run's BO snapshot in one transaction
+  (``MemoryStore.record_evaluation``), which is what :meth:`Coordinator.resume` restarts from.
+- :class:`CoordinatorService` — the process shell: opens the Zenoh router session, the
+  :class:`~coordinator.dispatch.Dispatcher`, the :class:`~coordinator.assets.AssetServer` and
+  the control queryables (``bofarm/v1/control/*``), runs the loop, and closes everything.
+
+Zenoh callbacks never touch state: the control queryables only put the query on the inbox; the
+loop answers it (a Zenoh query may be replied to from another thread, then dropped).
+
+Determinism: see :mod:`coordinator.runmachine`; a resumed campaign gives the same results as an
+uninterrupted one with the same seeds because the asks of a run depend only on its tells and
+each evaluation's seed depends only on (campaign seed, run index, iteration).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import re
+import secrets
+import threading
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import TYPE_CHECKING, Any, Protocol
+
+from coordinator.campaign import Campaign, Condition, RunSpec, expand_runs, parse_campaign
+from coordinator.runmachine import (
+    Ask,
+    AskFailed,
+    AskPermit,
+    BOEngine,
+    Cancel,
+    CancelJobs,
+    Command,
+    Event,
+    Finished,
+    JobPoisoned,
+    Proposed,
+    Record,
+    ResultArrived,
+    Resumed,
+    RunMachine,
+    RunState,
+    Setup,
+    SetupDone,
+    SetupFailed,
+    SourcesDone,
+    Start,
+    Started,
+    SubmitJob,
+)
+from coordinator.scheduler import Candidate, Scheduler
+from shared.errors import BofarmError, InvalidTransitionError, MetaLearningError, ProtocolError, UnknownObjectError
+from shared.objects import ObjectSpec
+from shared.protocol import Message
+from shared.protocol_control import (
+    CampaignInfo,
+    CancelReply,
+    CancelRequest,
+    ErrorReply,
+    ListReply,
+    ListRequest,
+    QueryReply,
+    QueryRequest,
+    RunInfo,
+    StatusReply,
+    StatusRequest,
+    SubmitReply,
+    SubmitRequest,
+    WorkerInfo,
+    decode_request,
+)
+from shared.space import DEFAULT_SPACE, SearchSpace
+
+if TYPE_CHECKING:  # pragma: no cover
+    import zenoh
+
+    from memory import MemoryStore
+    from shared.transport import TransportConfig
+
+log = logging.getLogger(__name__)
+
+Bounds = dict[str, tuple[float, float]]
+
+
+# --- seams -----------------------------------------------------------------------------------
+class DispatcherLike(Protocol):
+    """What the loop uses of :class:`coordinator.dispatch.Dispatcher` (FARM_INTERFACE.md)."""
+
+    events: queue.Queue[Any]
+
+    def submit(self, job: Any) -> None: ...
+    def cancel(self, job_ids: Iterable[str]) -> None: ...
+    def free_slots(self) -> int: ...
+    def queued(self) -> int: ...
+    def workers(self) -> list[Any]: ...
+
+
+class MetaLearner(Protocol):
+    """Meta-learning the set-up of a ``bounds``/``seed`` run needs (runs on the proposal executor)."""
+
+    def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]: ...
+    def reduced_bounds(self, source: str) -> Bounds: ...
+    def seed_points(self, source: str, k: int) -> list[dict[str, float]]: ...
+
+
+BOFactory = Callable[[RunSpec, SearchSpace, "list[dict[str, float]] | None"], BOEngine]
+BORestore = Callable[[dict[str, Any]], BOEngine]
+
+
+def default_bo_factory(spec: RunSpec, space: SearchSpace, seed_points: list[dict[str, float]] | None) -> BOEngine:
+    """A real :class:`coordinator.bo.BORun` with the campaign's budget and BO settings."""
+    from coordinator.bo import BOConfig, BORun
+
+    cfg = BOConfig(**{**spec.bo, **spec.budget.model_dump()})
+    return BORun(space, cfg, seed=spec.bo_seed, seed_points=seed_points)
+
+
+def default_bo_restore(state: dict[str, Any]) -> BOEngine:
+    from coordinator.bo import BORun
+
+    return BORun.from_state(state)
+
+
+class ObjectResolver:
+    """Object names, specs and mesh bytes the coordinator knows: the memory's objects, then the
+    built-in catalogue (``shared.catalogue``). Thread-safe (read-only)."""
+
+    def __init__(self, store: MemoryStore | None, *, use_catalogue: bool = True, extra: Iterable[ObjectSpec] = ()) -> None:
+        self._specs: dict[str, ObjectSpec] = {}
+        self._catalogue_names: dict[str, str] = {}  # sha256 -> name, built-in meshes
+        self._store = store
+        if use_catalogue:
+            try:
+                from shared import catalogue
+            except ImportError:  # catalogue not installed in this build
+                catalogue = None  # type: ignore[assignment]
+            if catalogue is not None:
+                for name, spec in catalogue.catalogue().items():
+                    self._specs[name] = spec
+                    self._catalogue_names[spec.mesh_sha256] = name
+        if store is not None:
+            for rec in store.list_objects():
+                self._specs[rec.name] = rec.spec
+        for spec in extra:
+            self._specs[spec.name] = spec
+
+    def names(self) -> set[str]:
+        return set(self._specs)
+
+    def spec(self, name: str) -> ObjectSpec | None:
+        return self._specs.get(name)
+
+    def asset(self, sha256: str) -> bytes | None:
+        """Mesh bytes by hash (memory assets first, then the generated catalogue meshes)."""
+        if self._store is not None and self._store.has_asset(sha256):
+            return self._store.get_asset(sha256)
+        name = self._catalogue_names.get(sha256)
+        if name is not None:
+            from shared import catalogue
+
+            return catalogue.mesh_bytes(name)
+        return None
+
+
+class MemoryMetaLearner:
+    """The default meta-learner over the memory: PointNet similarity (``coordinator.meta.similarity``)
+    and the paper's bounds reducer (``coordinator.meta.bounds``)."""
+
+    def __init__(self, store: MemoryStore, resolver: ObjectResolver) -> None:
+        self.store = store
+        self.resolver = resolver
+
+    def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]:
+        from coordinator.meta import similarity
+
+        found = similarity.most_similar(target, candidates, store=self.store)
+        return (found[0], float(found[1])) if isinstance(found, tuple) else (str(found), None)
+
+    def reduced_bounds(self, source: str) -> Bounds:
+        from coordinator.meta import bounds as reducer
+
+        rec = reducer.reduce_from_memory(self.store, source)
+        return dict(rec.bounds)
+
+    def seed_points(self, source: str, k: int) -> list[dict[str, float]]:
+        results = sorted(self.store.run_results(source), key=lambda r: -r.final_mean)
+        if not results:
+            raise MetaLearningError(f"known object {source!r} has no finished run to seed from")
+        return [dict(r.best_params) for r in results[:k]]
+
+
+# --- inbox items -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _SetupResult:
+    run_id: str
+    bo: BOEngine | None
+    source: str | None = None
+    distance: float | None = None
+    bounds: Bounds | None = None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class _AskResult:
+    run_id: str
+    n: int
+    proposals: list[Any] | None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class _Control:
+    endpoint: str
+    payload: bytes
+    reply: Callable[[Message], None]
+
+
+_STOP = object()
+
+
+@dataclass
+class _CampaignState:
+    campaign_id: str
+    campaign: Campaign
+    order: int
+    created_at: float
+    runs: list[str] = field(default_factory=list)
+    state: str = "queued"
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    """Knobs of the service loop. ``job_timeout_margin_s`` is added to each evaluation's time
+    limit to give the job's lease; ``proposal_threads`` compute set-ups and asks."""
+
+    job_timeout_margin_s: float = 30.0
+    proposal_threads: int = 1
+    poll_s: float = 0.1
+
+
+class Coordinator:
+    """The service loop over campaigns and runs; see the module docstring.
+
+    ``store``: the memory (this process is its only writer); ``dispatcher``: puts jobs on workers.
+    Call :meth:`resume` once, then :meth:`run` (blocking) or :meth:`step` (tests).
+    """
+
+    def __init__(
+        self,
+        store: MemoryStore,
+        dispatcher: DispatcherLike,
+        *,
+        resolver: ObjectResolver | None = None,
+        meta: MetaLearner | None = None,
+        bo_factory: BOFactory = default_bo_factory,
+        bo_restore: BORestore = default_bo_restore,
+        config: CoordinatorConfig = CoordinatorConfig(),
+        clock: Callable[[], float] = time.time,
+        job_spec: Callable[..., Any] | None = None,
+    ) -> None:
+        self.store = store
+        self._job_spec = job_spec  # default: coordinator.dispatch.JobSpec
+        self.dispatcher = dispatcher
+        self.resolver = resolver if resolver is not None else ObjectResolver(store)
+        self.meta = meta if meta is not None else MemoryMetaLearner(store, self.resolver)
+        self.bo_factory = bo_factory
+        self.bo_restore = bo_restore
+        self.config = config
+        self.clock = clock
+        self.inbox: queue.Queue[Any] = queue.Queue()
+        self.machines: dict[str, RunMachine] = {}
+        self.campaigns: dict[str, _CampaignState] = {}
+        self.scheduler = Scheduler()
+        self._jobs: dict[str, str] = {}  # job_id -> run_id
+        self._setup_info: dict[str, _SetupResult] = {}
+        self._asking_points = 0
+        self._executor = ThreadPoolExecutor(max_workers=config.proposal_threads, thread_name_prefix="bofarm-propose")
+        self._query_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-query")
+        self._order = 0
+        self._stopped = threading.Event()
+        self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
+
+    # ------------------------------------------------------------------ lifecycle
+    def close(self) -> None:
+        self._stopped.set()
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        self._query_executor.shutdown(wait=True, cancel_futures=True)
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to return (thread-safe)."""
+        self._stopped.set()
+        self.inbox.put(_STOP)
+
+    def run(self) -> None:
+        """Process the inbox until :meth:`stop`."""
+        pump = threading.Thread(target=self._pump, name="bofarm-events", daemon=True)
+        pump.start()
+        while not self._stopped.is_set():
+            self.step(self.config.poll_s)
+
+    def _pump(self) -> None:
+        """Forward dispatcher events to the inbox (the only thread blocked on ``Dispatcher.events``)."""
+        while not self._stopped.is_set():
+            try:
+                ev = self.dispatcher.events.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.inbox.put(ev)
+
+    def step(self, timeout: float | None = 0.0) -> int:
+        """Handle every item waiting in the inbox (waiting up to ``timeout`` for the first), then
+        schedule. Returns the number of items handled."""
+        n = 0
+        try:
+            item = self.inbox.get(timeout=timeout) if timeout else self.inbox.get_nowait()
+        except queue.Empty:
+            item = None
+        while item is not None:
+            if item is _STOP:
+                break
+            self._handle_item(item)
+            n += 1
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                item = None
+        self._schedule()
+        return n
+
+    def drain_dispatcher(self) -> None:
+        """Move waiting dispatcher events to the inbox (tests that call :meth:`step` directly)."""
+        while True:
+            try:
+                self.inbox.put(self.dispatcher.events.get_nowait())
+            except queue.Empty:
+                return
+
+    def _note_error(self, msg: str) -> None:
+        self.errors.append(msg)
+        del self.errors[:-100]
+
+    # ------------------------------------------------------------------ items
+    def _handle_item(self, item: Any) -> None:
+        try:
+            if isinstance(item, _Control):
+                self._handle_control(item)
+            elif isinstance(item, _SetupResult):
+                self._on_setup(item)
+            elif isinstance(item, _AskResult):
+                self._asking_points -= item.n
+                ev: Event = (
+                    Proposed(item.proposals) if item.error is None else AskFailed(item.error)  # type: ignore[arg-type]
+                )
+                self._feed(item.run_id, ev)
+            else:
+                self._on_dispatch_event(item)
+        except InvalidTransitionError as e:
+            log.warning("ignored: %s", e)
+            self._note_error(str(e))
+        except Exception as e:  # noqa: BLE001 - the loop must survive any single bad item
+            log.exception("coordinator: error handling %s", type(item).__name__)
+            self._note_error(f"internal error handling {type(item).__name__}: {e}")
+
+    def _on_dispatch_event(self, ev: Any) -> None:
+        kind = type(ev).__name__
+        if kind == "JobDone":
+            run_id = self._jobs.pop(ev.job_id, None)
+            if run_id is None:
+                log.warning("result for unknown job %s ignored", ev.job_id)
+                return
+            self._feed(run_id, ResultArrived(_iteration_of(ev.job_id), ev.attempt_id, ev.worker_id, ev.outcome))
+        elif kind == "JobFailed":
+            if not ev.poisoned:
+                log.info("job %s attempt %d failed on %s (%s); re-dispatched", ev.job_id, ev.attempt_id, ev.worker_id, ev.reason)
+                return
+            run_id = self._jobs.pop(ev.job_id, None)
+            if run_id is None:
+                return
+            self._feed(run_id, JobPoisoned(_iteration_of(ev.job_id), ev.attempt_id, ev.worker_id, ev.reason))
+        elif kind == "ResultRejected":
+            log.warning("result of %s attempt %d from %s rejected: %s", ev.job_id, ev.attempt_id, ev.worker_id, ev.reason)
+        elif kind == "WorkerJoined":
+            log.info("worker %s joined with %d slots", ev.worker_id, ev.slots)
+        elif kind == "WorkerLost":
+            log.info("worker %s lost: %s", ev.worker_id, ev.reason)
+        else:
+            log.warning("unknown event %r ignored", ev)
+
+    def _feed(self, run_id: str, ev: Event) -> None:
+        m = self.machines.get(run_id)
+        if m is None:
+            log.warning("event %s for unknown run %s ignored", type(ev).__name__, run_id)
+            return
+        self._execute(m, m.handle(ev))
+
+    # ------------------------------------------------------------------ commands
+    def _execute(self, m: RunMachine, cmds: list[Command]) -> None:
+        for cmd in cmds:
+            if isinstance(cmd, SubmitJob):
+                self._submit_job(m, cmd)
+            elif isinstance(cmd, Ask):
+                self._asking_points += cmd.n
+                self._executor.submit(self._do_ask, cmd)
+            elif isinstance(cmd, Setup):
+                self._executor.submit(self._do_setup, cmd.spec)
+            elif isinstance(cmd, Record):
+                self._record(m, cmd)
+            elif isinstance(cmd, Started):
+                self._started(m, cmd)
+            elif isinstance(cmd, CancelJobs):
+                for j in cmd.job_ids:
+                    self._jobs.pop(j, None)
+                self.dispatcher.cancel(cmd.job_ids)
+            elif isinstance(cmd, Finished):
+                self._finished(m, cmd)
+
+    def _submit_job(self, m: RunMachine, cmd: SubmitJob) -> None:
+        if self._job_spec is None:
+            from coordinator.dispatch import JobSpec
+
+            self._job_spec = JobSpec
+        self._jobs[cmd.job_id] = m.run_id
+        self.dispatcher.submit(
+            self._job_spec(
+                job_id=cmd.job_id,
+                campaign_id=m.spec.campaign_id,
+                run_id=m.run_id,
+                iteration=cmd.iteration,
+                request=cmd.request,
+                timeout_s=cmd.request.settings.time_limit_s + self.config.job_timeout_margin_s,
+                priority=cmd.priority,
+                obj=self.resolver.spec(m.spec.object_name),
+            )
+        )
+
+    def _do_ask(self, cmd: Ask) -> None:
+        """On the proposal executor: the GP fit + CMA-ES of one ask."""
+        try:
+            props = cmd.bo.ask(cmd.n)
+            self.inbox.put(_AskResult(cmd.run_id, cmd.n, list(props)))
+        except Exception as e:  # noqa: BLE001 - any failure of the engine aborts that run only
+            log.exception("ask of run %s failed", cmd.run_id)
+            self.inbox.put(_AskResult(cmd.run_id, cmd.n, None, f"{type(e).__name__}: {e}"))
+
+    def _do_setup(self, spec: RunSpec) -> None:
+        """On the proposal executor: similar object, reduced bounds / seed points, the BO engine."""
+        try:
+            space, seed_points, source, distance, bounds = DEFAULT_SPACE, None, None, None, None
+            if spec.condition.needs_source:
+                source = spec.source
+                if source is None:
+                    done = sorted({r.object_name for r in self.store.run_results()} - {spec.object_name})
+                    if not done:
+                        raise MetaLearningError(
+                            f"condition {spec.condition.value!r} of {spec.object_name!r} needs a known object "
+                            "with finished runs, and the memory has none: list known objects under `known` with "
+                            "`sources_first: true`, or pin one with `source: {target: known}`"
+                        )
+                    source, distance = self.meta.most_similar(spec.object_name, done)
+                if spec.condition is Condition.BOUNDS:
+                    bounds = self.meta.reduced_bounds(source)
+                    space = DEFAULT_SPACE.with_bounds(bounds)
+                else:
+                    k = max(1, spec.budget.n_init // 2)
+                    seed_points = self.meta.seed_points(source, k)
+            bo = self.bo_factory(spec, space, seed_points)
+            self.inbox.put(_SetupResult(spec.run_id, bo, source, distance, bounds))
+        except Exception as e:  # noqa: BLE001 - a failed set-up aborts that run only
+            if not isinstance(e, BofarmError):
+                log.exception("set-up of run %s failed", spec.run_id)
+            self.inbox.put(_SetupResult(spec.run_id, None, error=f"set-up failed: {e}"))
+
+    def _on_setup(self, res: _SetupResult) -> None:
+        if res.bo is None:
+            self._feed(res.run_id, SetupFailed(res.error or "set-up failed"))
+            return
+        self._setup_info[res.run_id] = res
+        msg = f"similar object: {res.source}" if res.source else None
+        self._feed(res.run_id, SetupDone(res.bo, source=res.source, message=msg))
+
+    def _started(self, m: RunMachine, cmd: Started) -> None:
+        from memory.records import RunRecord
+
+        info = self._setup_info.pop(m.run_id, None)
+        self.store.put_run(
+            RunRecord(
+                run_id=m.run_id,
+                campaign_id=m.spec.campaign_id,
+                object_name=m.spec.object_name,
+                condition=m.spec.condition.value,
+                seed=m.spec.bo_seed,
+                status="running",
+                bounds=info.bounds if info else None,
+                similar_object=cmd.source,
+                similar_distance=info.distance if info else None,
+                bo_state=cmd.state,
+            )
+        )
+        cs = self.campaigns.get(m.spec.campaign_id)
+        if cs is not None and cs.state == "queued":
+            cs.state = "running"
+            self.store.set_campaign_status(cs.campaign_id, "running")
+
+    def _record(self, m: RunMachine, cmd: Record) -> None:
+        from memory.records import EvalPhase, EvaluationRecord
+
+        rec = EvaluationRecord(
+            campaign_id=m.spec.campaign_id,
+            run_id=m.run_id,
+            object_name=m.spec.object_name,
+            condition=m.spec.condition.value,
+            phase=EvalPhase(cmd.phase),
+            iteration=cmd.iteration,
+            attempt_id=cmd.attempt_id,
+            params=dict(cmd.request.params),
+            outcome=cmd.outcome,
+            seed=cmd.request.seed,
+            sim_settings=cmd.request.settings,
+            worker_id=cmd.worker_id or None,
+        )
+        self.store.record_evaluation(rec, cmd.state)
+
+    def _finished(self, m: RunMachine, cmd: Finished) -> None:
+        from memory.records import RunResultRecord
+
+        status = cmd.state.value
+        if cmd.state is RunState.DONE and cmd.result is not None:
+            r = cmd.result
+            self.store.put_run_result(
+                RunResultRecord(
+                    run_id=m.run_id,
+                    campaign_id=m.spec.campaign_id,
+                    object_name=m.spec.object_name,
+                    condition=m.spec.condition.value,
+                    best_params=dict(r.best_params),
+                    final_scores=[float(x) for x in r.final_scores],
+                    final_mean=float(r.final_mean),
+                    n_search=m.spec.budget.n_init + m.spec.budget.n_infill,
+                )
+            )
+        if self.store.get_run(m.run_id) is not None:
+            self.store.set_run_status(m.run_id, status, m.bo.to_state() if m.bo is not None else None)
+        else:  # finished before it ever started (set-up failed, cancelled while waiting)
+            from memory.records import RunRecord
+
+            self.store.put_run(
+                RunRecord(
+                    run_id=m.run_id,
+                    campaign_id=m.spec.campaign_id,
+                    object_name=m.spec.object_name,
+                    condition=m.spec.condition.value,
+                    seed=m.spec.bo_seed,
+                    status=status,
+                )
+            )
+        if cmd.reason and cmd.state is RunState.ABORTED:
+            log.warning("run %s aborted: %s", m.run_id, cmd.reason)
+        self._after_run_finished(m)
+
+    def _after_run_finished(self, m: RunMachine) -> None:
+        cs = self.campaigns.get(m.spec.campaign_id)
+        if cs is None:
+            return
+        runs = [self.machines[r] for r in cs.runs]
+        if m.spec.role == "known" and all(r.state.is_finished() for r in runs if r.spec.role == "known"):
+            for r in runs:
+                if r.state is RunState.WAITING:
+                    self._execute(r, r.handle(SourcesDone()))
+        if all(r.state.is_finished() for r in runs) and cs.state not in ("done", "cancelled"):
+            cs.state = "done"
+            self.store.set_campaign_status(cs.campaign_id, "done")
+            self.scheduler.forget(cs.campaign_id)
+            log.info("campaign %s done", cs.campaign_id)
+
+    # ------------------------------------------------------------------ scheduling
+    def capacity(self) -> int:
+        """Idle worker slots not yet spoken for by queued jobs or asks in progress."""
+        return self.dispatcher.free_slots() - self.dispatcher.queued() - self._asking_points
+
+    def _schedule(self) -> None:
+        cap = self.capacity()
+        if cap <= 0:
+            return
+        cands = []
+        for m in self.machines.values():
+            if m.wants_ask:
+                cs = self.campaigns[m.spec.campaign_id]
+                cands.append(Candidate(m.run_id, cs.campaign_id, m.spec.run_index, m.spec.priority, cs.order, m.next_ask_size()))
+        for run_id in self.scheduler.pick(cands, cap):
+            self._feed(run_id, AskPermit())
+
+    # ------------------------------------------------------------------ campaigns
+    def submit(self, text: str, fmt: str = "yaml", filename: str | None = None) -> tuple[str, int]:
+        """Validate and queue a campaign; return ``(campaign_id, n_runs)``. Raises ConfigError /
+        UnknownObjectError with the offending fields (the loop carries on)."""
+        from memory.records import CampaignRecord, RunRecord
+
+        where = filename or "campaign"
+        campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
+        self._check_bo(campaign, where)
+        cid = f"{_slug(campaign.name)}-{secrets.token_hex(3)}"
+        created = self.clock()
+        self.store.put_campaign(
+            CampaignRecord(
+                campaign_id=cid,
+                name=campaign.name,
+                status="queued",
+                priority=campaign.priority,
+                config={"campaign": campaign.model_dump(mode="json", exclude_unset=True), "text": text, "format": fmt},
+                created_at=datetime.utcfromtimestamp(created),
+            )
+        )
+        specs = expand_runs(campaign, cid)
+        for spec in specs:
+            self.store.put_run(
+                RunRecord(
+                    run_id=spec.run_id,
+                    campaign_id=cid,
+                    object_name=spec.object_name,
+                    condition=spec.condition.value,
+                    seed=spec.bo_seed,
+                    status="pending",
+                )
+            )
+        cs = self._add_campaign(cid, campaign, created, specs)
+        known_done = not any(s.role == "known" for s in specs)
+        for spec in specs:
+            m = self.machines[spec.run_id]
+            self._execute(m, m.handle(Start(sources_done=known_done)))
+        log.info("campaign %s (%s) queued: %d runs", cid, campaign.name, len(specs))
+        return cs.campaign_id, len(specs)
+
+    def _check_bo(self, campaign: Campaign, where: str) -> None:
+        """Validate the campaign's ``bo`` overrides against the real BOConfig."""
+        try:
+            from coordinator.bo import BOConfig
+        except ImportError:
+            return
+        from pydantic import ValidationError
+
+        from coordinator.campaign import format_validation_error
+        from shared.errors import ConfigError
+
+        clash = sorted(set(campaign.bo) & {"n_init", "n_infill", "n_final"})
+        if clash:
+            raise ConfigError(f"{where}: invalid campaign:\n  bo.{clash[0]}: set the budget under `budget`, not `bo`")
+        try:
+            BOConfig(**{**campaign.bo, **campaign.budget.model_dump()})
+        except ValidationError as e:
+            raise ConfigError(f"{where}: invalid campaign:\n" + format_validation_error(e).replace("  ", "  bo.", 1)) from e
+
+    def _add_campaign(self, cid: str, campaign: Campaign, created: float, specs: list[RunSpec]) -> _CampaignState:
+        self._order += 1
+        cs = _CampaignState(cid, campaign, self._order, created, [s.run_id for s in specs])
+        self.campaigns[cid] = cs
+        for spec in specs:
+            self.machines[spec.run_id] = RunMachine(spec, object_hash=self._hash_of(spec.object_name))
+        return cs
+
+    def _hash_of(self, name: str) -> str | None:
+        spec = self.resolver.spec(name)
+        return spec.mesh_sha256 if spec is not None else None
+
+    def cancel(self, campaign_id: str) -> int:
+        """Cancel every unfinished run of a campaign; return how many were cancelled."""
+        cs = self.campaigns.get(campaign_id)
+        if cs is not None and cs.state in ("done", "cancelled"):
+            raise UnknownObjectError(f"campaign {campaign_id!r} is already {cs.state}; nothing to cancel")
+        if cs is None:
+            if self.store.get_campaign(campaign_id) is not None:
+                raise UnknownObjectError(f"campaign {campaign_id!r} is already finished; nothing to cancel")
+            raise UnknownObjectError(f"no campaign {campaign_id!r}; `farm list` shows the campaign ids")
+        n = 0
+        for run_id in cs.runs:
+            m = self.machines[run_id]
+            if not m.state.is_finished():
+                n += 1
+                self._execute(m, m.handle(Cancel()))
+        cs.state = "cancelled"
+        self.store.set_campaign_status(campaign_id, "cancelled")
+        self.scheduler.forget(campaign_id)
+        return n
+
+    def resume(self) -> int:
+        """Reload every unfinished campaign from the memory and continue its runs where they
+        stopped: finished runs stay finished, a run with a BO snapshot is restored from it (its
+        pending iterations are reissued with the same seeds), the others start. Returns the
+        number of campaigns resumed."""
+        n = 0
+        for rec in sorted(self.store.list_campaigns(), key=lambda r: (r.created_at, r.campaign_id)):
+            if rec.status in ("done", "cancelled"):
+                continue
+            try:
+                campaign = Campaign.model_validate(rec.config["campaign"])
+            except Exception as e:  # noqa: BLE001 - one unreadable campaign must not stop the others
+                log.error("campaign %s cannot be resumed: %s", rec.campaign_id, e)
+                self._note_error(f"campaign {rec.campaign_id} cannot be resumed: {e}")
+                continue
+            specs = expand_runs(campaign, rec.campaign_id)
+            created = rec.created_at.timestamp() if rec.created_at else self.clock()
+            cs = self._add_campaign(rec.campaign_id, campaign, created, specs)
+            cs.state = rec.status
+            stored = {r.run_id: r for r in self.store.list_runs(campaign_id=rec.campaign_id)}
+            to_start = []
+            for spec in specs:
+                m = self.machines[spec.run_id]
+                r = stored.get(spec.run_id)
+                evals = self.store.evaluations(run_id=spec.run_id) if r is not None else []
+                told = len({e.iteration for e in evals})
+                scores = [e.score for e in evals if e.score is not None and e.phase.value != "final"]
+                best = max(scores) if scores else None
+                if r is not None and r.status in ("done", "aborted", "cancelled"):
+                    m.state = RunState(r.status)
+                    m.told, m.best, m.source = told, best, r.similar_object
+                    res = self.store.get_run_result(spec.run_id)
+                    m.final_mean = res.final_mean if res else None
+                    m.phase = "done" if r.status == "done" else r.status
+                elif r is not None and r.bo_state is not None:
+                    bo = self.bo_restore(r.bo_state)
+                    msg = f"similar object: {r.similar_object}" if r.similar_object else None
+                    self._execute(m, m.handle(Resumed(bo, source=r.similar_object, message=msg, told=told, best=best)))
+                else:
+                    to_start.append(m)
+            known_done = all(self.machines[r].state.is_finished() for r in cs.runs if self.machines[r].spec.role == "known")
+            for m in to_start:
+                self._execute(m, m.handle(Start(sources_done=known_done)))
+            # a crash between the last run's finish and the campaign's status update
+            if all(self.machines[r].state.is_finished() for r in cs.runs):
+                cs.state = "done"
+                self.store.set_campaign_status(cs.campaign_id, "done")
+            n += 1
+            log.info("campaign %s resumed", rec.campaign_id)
+        return n
+
+    # ------------------------------------------------------------------ control
+    def _handle_control(self, c: _Control) -> None:
+        try:
+            req = decode_request(c.payload, c.endpoint)
+        except ProtocolError as e:
+            self._note_error(f"control/{c.endpoint}: {e}")
+            c.reply(ErrorReply(error=str(e)))
+            return
+        try:
+            if isinstance(req, QueryRequest):
+                self._query_executor.submit(self._answer_query, req, c.reply)
+                return
+            c.reply(self.answer(req))
+        except Exception as e:  # noqa: BLE001 - bad input never crashes the coordinator
+            log.exception("control %s failed", c.endpoint)
+            c.reply(ErrorReply(error=f"internal error: {type(e).__name__}: {e}"))
+
+    def answer(self, req: Any) -> Message:
+        """The reply to one decoded control request (loop thread; queries excepted)."""
+        if isinstance(req, SubmitRequest):
+            try:
+                cid, n = self.submit(req.text, req.format, req.filename)
+            except BofarmError as e:
+                self._note_error(str(e))
+                return SubmitReply(ok=False, error=str(e))
+            return SubmitReply(ok=True, campaign_id=cid, n_runs=n)
+        if isinstance(req, CancelRequest):
+            try:
+                n = self.cancel(req.campaign_id)
+            except BofarmError as e:
+                return CancelReply(ok=False, error=str(e))
+            return CancelReply(ok=True, cancelled_runs=n)
+        if isinstance(req, StatusRequest):
+            if req.campaign_id is not None and req.campaign_id not in self.campaigns:
+                if self.store.get_campaign(req.campaign_id) is None:
+                    return StatusReply(ok=False, error=f"no campaign {req.campaign_id!r}; `farm list` shows the ids")
+            return StatusReply(
+                ok=True,
+                campaigns=self.campaign_infos(req.campaign_id, with_runs=True),
+                workers=self.worker_infos(),
+                queued_jobs=self.dispatcher.queued(),
+            )
+        if isinstance(req, ListRequest):
+            return ListReply(ok=True, campaigns=self.campaign_infos(None, with_runs=False))
+        return ErrorReply(error=f"unsupported request {type(req).__name__}")
+
+    def _answer_query(self, req: QueryRequest, reply: Callable[[Message], None]) -> None:
+        try:
+            cols, rows, truncated = self.store.query(req.sql, req.limit)
+            reply(QueryReply(ok=True, columns=cols, rows=[[_jsonable(v) for v in r] for r in rows], truncated=truncated))
+        except BofarmError as e:
+            reply(QueryReply(ok=False, error=str(e)))
+        except Exception as e:  # noqa: BLE001
+            log.exception("query failed")
+            reply(QueryReply(ok=False, error=f"internal error: {type(e).__name__}: {e}"))
+
+    def campaign_infos(self, campaign_id: str | None, with_runs: bool) -> list[CampaignInfo]:
+        out = []
+        live = dict(self.campaigns)
+        for rec in self.store.list_campaigns():
+            if campaign_id is not None and rec.campaign_id != campaign_id:
+                continue
+            cs = live.get(rec.campaign_id)
+            if cs is not None:
+                ms = [self.machines[r] for r in cs.runs]
+                runs = [self._run_info(m) for m in ms] if with_runs else []
+                out.append(
+                    CampaignInfo(
+                        campaign_id=cs.campaign_id,
+                        name=cs.campaign.name,
+                        state=cs.state,
+                        priority=cs.campaign.priority,
+                        created_at=cs.created_at,
+                        n_runs=len(ms),
+                        n_done=sum(m.state.is_finished() for m in ms),
+                        evaluations=sum(m.told for m in ms),
+                        planned_evaluations=sum(m.spec.budget.total for m in ms),
+                        runs=runs,
+                    )
+                )
+            else:  # finished before this process started: from the memory
+                runs_db = self.store.list_runs(campaign_id=rec.campaign_id)
+                n_eval = self.store.query(
+                    f"SELECT count(*) FROM episodic WHERE campaign_id = '{_sql_str(rec.campaign_id)}'", 1
+                )[1][0][0]
+                out.append(
+                    CampaignInfo(
+                        campaign_id=rec.campaign_id,
+                        name=rec.name,
+                        state=rec.status,
+                        priority=rec.priority,
+                        created_at=rec.created_at.timestamp(),
+                        n_runs=len(runs_db),
+                        n_done=sum(r.status in ("done", "aborted", "cancelled") for r in runs_db),
+                        evaluations=int(n_eval),
+                        planned_evaluations=int(n_eval),
+                    )
+                )
+        return out
+
+    def _run_info(self, m: RunMachine) -> RunInfo:
+        return RunInfo(
+            run_id=m.run_id,
+            object_name=m.spec.object_name,
+            condition=m.spec.condition.value,
+            run_index=m.spec.run_index,
+            state=m.state.value,
+            phase=m.phase,
+            iteration=m.told,
+            total=m.spec.budget.total,
+            pending=len(m.pending),
+            best=m.best,
+            final_mean=m.final_mean,
+            source=m.source,
+            message=m.message,
+        )
+
+    def worker_infos(self) -> list[WorkerInfo]:
+        now = self.clock()
+        out = []
+        for w in self.dispatcher.workers():
+            last = getattr(w, "last_seen", None)
+            out.append(
+                WorkerInfo(
+                    worker_id=w.worker_id,
+                    slots=w.slots,
+                    busy=w.busy,
+                    done=w.done,
+                    failures=w.failures,
+                    last_seen_s=(now - last) if last else None,
+                )
+            )
+        return out
+
+    def is_idle(self) -> bool:
+        """Every campaign finished (the demo and tests wait for this)."""
+        return all(cs.state in ("done", "cancelled") for cs in self.campaigns.values())
+
+
+def _iteration_of(job_id: str) -> int:
+    return int(job_id.rsplit("/", 1)[1])
+
+
+def _slug(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9]+", "-", name).strip("-").lower()
+    return (s or "campaign")[:40]
+
+
+def _sql_str(s: str) -> str:
+    return s.replace("'", "''")
+
+
+def _jsonable(v: Any) -> Any:
+    if v is None or isinstance(v, bool | int | float | str):
+        return v
+    if isinstance(v, bytes | bytearray | memoryview):
+        return bytes(v).hex()
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    return str(v)
+
+
+# --- the process shell -----------------------------------------------------------------------
+class CoordinatorService:
+    """The coordinator process: Zenoh router session + dispatcher + asset server + control
+    queryables around a :class:`Coordinator`. Use as a context manager, or :meth:`start` /
+    :meth:`close`; :meth:`serve_forever` blocks."""
+
+    def __init__(
+        self,
+        db: str,
+        transport: TransportConfig,
+        *,
+        dispatch_config: Any = None,
+        coordinator_config: CoordinatorConfig = CoordinatorConfig(),
+        bo_factory: BOFactory = default_bo_factory,
+        bo_restore: BORestore = default_bo_restore,
+        meta: MetaLearner | None = None,
+    ) -> None:
+        self.db = db
+        self.transport = transport
+        self.dispatch_config = dispatch_config
+        self.coordinator_config = coordinator_config
+        self.bo_factory, self.bo_restore, self.meta = bo_factory, bo_restore, meta
+        self.session: zenoh.Session | None = None
+        self.store: MemoryStore | None = None
+        self.dispatcher: Any = None
+        self.assets: Any = None
+        self.coordinator: Coordinator | None = None
+        self._queryables: list[Any] = []
+        self._thread: threading.Thread | None = None
+
+    def start(self, *, background: bool = True) -> CoordinatorService:
+        """Open everything, resume unfinished campaigns, start the loop (in a thread by default)."""
+        from coordinator.assets import AssetServer
+        from coordinator.dispatch import DispatchConfig, Dispatcher
+        from memory import MemoryStore
+        from shared import keys
+        from shared.transport import open_session
+
+        try:
+            self.store = MemoryStore.open(self.db)
+            self.session = open_session(self.transport)
+            self.dispatcher = Dispatcher(self.session, self.dispatch_config or DispatchConfig())
+            resolver = ObjectResolver(self.store)
+            self.assets = AssetServer(self.session, resolver.asset)
+            self.coordinator = Coordinator(
+                self.store,
+                self.dispatcher,
+                resolver=resolver,
+                meta=self.meta,
+                bo_factory=self.bo_factory,
+                bo_restore=self.bo_restore,
+                config=self.coordinator_config,
+            )
+            self.coordinator.resume()
+            for name in keys.CONTROL_NAMES:
+                self._queryables.append(self.session.declare_queryable(keys.control(name), self._on_query(name)))
+            self.dispatcher.start()
+        except BaseException:
+            self.close()
+            raise
+        if background:
+            self._thread = threading.Thread(target=self.coordinator.run, name="bofarm-coordinator", daemon=True)
+            self._thread.start()
+        return self
+
+    def _on_query(self, endpoint: str) -> Callable[[Any], None]:
+        inbox = self.coordinator.inbox  # type: ignore[union-attr]
+
+        def on_query(query: Any) -> None:  # on a Zenoh thread: hand over, never block
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            key = query.key_expr
+
+            def reply(msg: Message) -> None:
+                try:
+                    query.reply(key, msg.encode())
+                except Exception as e:  # noqa: BLE001 - the client may be gone
+                    log.warning("could not reply to a %s request: %s", endpoint, e)
+                finally:
+                    query.drop()
+
+            inbox.put(_Control(endpoint, payload, reply))
+
+        return on_query
+
+    def serve_forever(self) -> None:
+        """Run the loop on this thread until :meth:`stop` (e.g. from a signal handler)."""
+        if self.coordinator is None:
+            self.start(background=False)
+        assert self.coordinator is not None  # noqa: S101
+        self.coordinator.run()
+
+    def stop(self) -> None:
+        if self.coordinator is not None:
+            self.coordinator.stop()
+
+    def close(self) -> None:
+        """Stop the loop and close the dispatcher, queryables, Zenoh session and memory."""
+        if self.coordinator is not None:
+            self.coordinator.stop()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
+        for q in self._queryables:
+            try:
+                q.undeclare()
+            except Exception:  # noqa: BLE001,S110 - closing anyway
+                pass
+        self._queryables.clear()
+        if self.assets is not None:
+            _close(self.assets)
+            self.assets = None
+        if self.dispatcher is not None:
+            _close(self.dispatcher)
+            self.dispatcher = None
+        if self.coordinator is not None:
+            self.coordinator.close()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:  # noqa: BLE001,S110
+                pass
+            self.session = None
+        if self.store is not None:
+            self.store.close()
+            self.store = None
+
+    def __enter__(self) -> CoordinatorService:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _close(obj: Any) -> None:
+    try:
+        obj.close()
+    except Exception as e:  # noqa: BLE001 - closing anyway
+        log.warning("closing %s: %s", type(obj).__name__, e)
+
+
+__all__ = [
+    "Coordinator",
+    "CoordinatorConfig",
+    "CoordinatorService",
+    "MemoryMetaLearner",
+    "ObjectResolver",
+    "default_bo_factory",
+    "default_bo_restore",
+]
