@@ -254,7 +254,8 @@ class MemoryStore:
     def _one(self, sql: str, params: Sequence[Any] = ()) -> tuple[Any, ...]:
         with self._lock, self._translate("reading the memory"):
             self._check_open()
-            row = self._conn.execute(sql, list(params)).fetchone()
+            rows = self._conn.execute(sql, list(params)).fetchall()
+        row = rows[0] if rows else None
         if row is None:
             raise MemoryStoreError(f"query returned no row: {sql}")
         return row
@@ -591,10 +592,10 @@ class MemoryStore:
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING bounds_id""",
                 [rec.object_name, rec.method, _bounds_json(rec.bounds), _bounds_json(rec.source_bounds),
                  list(rec.source_runs), rec.n_total, rec.n_best, _json(rec.provenance),
-                 rec.code_version, rec.created_at]).fetchone()
-        if row is None:
+                 rec.code_version, rec.created_at]).fetchall()
+        if not row:
             raise MemoryStoreError("storing reduced bounds returned no id")
-        return int(row[0])
+        return int(row[0][0])
 
     def latest_reduced_bounds(self, object_name: str, method: str | None = None) -> ReducedBoundsRecord | None:
         """The most recent reduced bounds of an object (of one method, or of any)."""
@@ -672,5 +673,5 @@ class MemoryStore:
         with self._lock, self._translate(f"exporting {relation} to {out}"):
             self._check_open()
             self._conn.execute(f"COPY (SELECT * FROM \"{relation}\") TO '{target}' ({opts})")
-            n = self._conn.execute(f"SELECT count(*) FROM \"{relation}\"").fetchone()
-        return int(n[0]) if n else 0
+            n = self._conn.execute(f"SELECT count(*) FROM \"{relation}\"").fetchall()
+        return int(n[0][0])
