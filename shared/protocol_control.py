@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.errors import ProtocolError
+from shared.errors import ProtocolError, TransportError
 from shared.protocol import Message, decode, register
 
 #: Largest control payload the coordinator accepts (a campaign file, an SQL string).
@@ -211,3 +211,72 @@ def decode_reply(data: bytes | bytearray | memoryview | str, request_kind: str) 
     if not isinstance(msg, want | ErrorReply):
         raise ProtocolError(f"expected a {want.KIND!r} reply, got {msg.kind!r}")
     return msg
+
+
+# --- the client side (farm submit/status/cancel/list/query) ------------------------------------
+#: Where the CLI looks for the coordinator unless told otherwise (``--connect`` or $BOFARM_CONNECT).
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+class ControlClient:
+    """A short-lived Zenoh client session that sends control requests to the coordinator.
+
+    ``connect``: the coordinator's endpoint; ``timeout_s``: how long to wait for the connection and
+    for each reply. Use as a context manager (a process exits only once its session is closed).
+    Every failure to reach the coordinator is a :class:`TransportError` that says so plainly.
+    """
+
+    def __init__(self, connect: str = DEFAULT_CONNECT, timeout_s: float = 5.0, connect_timeout_s: float = 1.5) -> None:
+        self.connect = connect
+        self.timeout_s = timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self._session: Any = None
+
+    def _no_answer(self, detail: str = "") -> TransportError:
+        return TransportError(
+            f"no coordinator answered on {self.connect}: is it running (`farm coordinator`)? "
+            f"is the address right? is access denied?{(' (' + detail + ')') if detail else ''}"
+        )
+
+    def open(self) -> ControlClient:
+        from shared.transport import TransportConfig, open_session
+
+        try:
+            cfg = TransportConfig.client(self.connect, connect_timeout_s=self.connect_timeout_s)
+        except ValueError as e:
+            raise TransportError(f"bad coordinator endpoint {self.connect!r}: {e}") from e
+        try:
+            self._session = open_session(cfg)
+        except TransportError as e:
+            raise self._no_answer("could not connect") from e
+        return self
+
+    def close(self) -> None:
+        if self._session is not None:
+            try:
+                self._session.close()
+            finally:
+                self._session = None
+
+    def __enter__(self) -> ControlClient:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def request(self, msg: Message) -> Any:
+        """Send one request; return the decoded reply (an ``ErrorReply`` becomes ProtocolError)."""
+        from shared import keys
+
+        if self._session is None:
+            self.open()
+        kind = msg.kind
+        replies = list(self._session.get(keys.control(kind), payload=msg.encode(), timeout=self.timeout_s))
+        for rep in replies:
+            if rep.ok is None:
+                raise self._no_answer(f"error reply: {rep.err.payload.to_bytes()[:200]!r}")
+            out = decode_reply(rep.ok.payload.to_bytes(), kind)
+            if isinstance(out, ErrorReply):
+                raise ProtocolError(f"the coordinator refused the request: {out.error}")
+            return out
+        raise self._no_answer(f"no reply to {kind!r} within {self.timeout_s:g} s")
