@@ -37,6 +37,10 @@ class RunFinishedError(BOError):
     """An ask or tell after the run is done or aborted."""
 
 
+class RunAbortedError(RunFinishedError):
+    """The result of a run that was aborted (failure policy, too many failures)."""
+
+
 # --- simulation / evaluation -------------------------------------------------------------
 class EvaluationError(BofarmError):
     """An evaluation could not be carried out."""

@@ -1,0 +1,108 @@
+"""Configuration, phases and value objects of one optimisation run."""
+
+from __future__ import annotations
+
+import enum
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+FailurePolicy = Literal["repropose", "impute_worst", "abort"]
+Kernel = Literal["matern32", "sklearn_ard_matern"]
+
+
+class Phase(str, enum.Enum):
+    """Phases of a run. Transitions (anything else raises ``BOError``)::
+
+        INITIAL -> INFILL -> FINAL -> DONE      (INITIAL -> FINAL when n_infill = 0)
+        INITIAL | INFILL | FINAL -> ABORTED
+    """
+
+    INITIAL = "initial"
+    INFILL = "infill"
+    FINAL = "final"
+    DONE = "done"
+    ABORTED = "aborted"
+
+    def is_finished(self) -> bool:
+        return self in (Phase.DONE, Phase.ABORTED)
+
+
+ALLOWED_TRANSITIONS: dict[Phase, frozenset[Phase]] = {
+    Phase.INITIAL: frozenset({Phase.INFILL, Phase.FINAL, Phase.ABORTED}),
+    Phase.INFILL: frozenset({Phase.FINAL, Phase.ABORTED}),
+    Phase.FINAL: frozenset({Phase.DONE, Phase.ABORTED}),
+    Phase.DONE: frozenset(),
+    Phase.ABORTED: frozenset(),
+}
+
+
+class BOConfig(BaseModel):
+    """Settings of one BO run; frozen, JSON-able, so it can live inside a campaign file.
+
+    Defaults are the paper's protocol (10 + 20 + 5, EQI with β = 0.65) with the corrections of
+    algorithms.md (Picheny's EQI, maximin LHS, CMA-ES in the unit cube with σ₀ = 0.25).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    n_init: int = Field(10, ge=2, description="initial design size (seed points included)")
+    n_infill: int = Field(20, ge=0, description="EQI infill iterations")
+    n_final: int = Field(5, ge=1, description="repeated evaluations of the chosen point")
+    beta: float = Field(0.65, gt=0.0, lt=1.0, description="EQI quantile level")
+    eqi_variant: Literal["picheny", "mlrmbo"] = "picheny"
+    kernel: Kernel = "matern32"
+    failure_policy: FailurePolicy = "repropose"
+    max_failures: int = Field(10, ge=0, description="abort the run after more failures than this")
+    score_min: float = 0.0
+    score_max: float = 100.0
+    lhs_candidates: int = Field(100, ge=1, description="random LHS designs compared by maximin")
+    n_restarts: int = Field(20, ge=1, description="random starts of the GP likelihood (matern32)")
+    sklearn_restarts: int = Field(3, ge=0, description="n_restarts_optimizer of the sklearn GP")
+    gp_warm_start: bool = Field(True, description="add the previous fit's hyperparameters as a start")
+    cma_sigma0: float = Field(0.25, gt=0.0, description="initial CMA-ES step size, unit cube")
+    cma_ipop_restarts: int = Field(1, ge=0, description="IPOP restarts per start (population x2)")
+    cma_random_starts: int = Field(1, ge=0, description="extra CMA-ES starts: best of a random screen")
+    cma_screen_size: int = Field(500, ge=1, description="uniform random points screened for those starts")
+    cma_max_generations: int | None = Field(
+        None, ge=1, description="generation cap per CMA-ES run; None = 100·d"
+    )
+    cma_tol_fun: float = Field(1e-2, gt=0.0, description="stop when log-EQI improves less (10 gens)")
+    cma_tol_x: float = Field(1e-2, gt=0.0, description="stop when the population sd (unit cube) is below")
+    cma_max_resampling: int = Field(5, ge=0, description="cmaes n_max_resampling before clipping")
+
+    @model_validator(mode="after")
+    def _check(self) -> BOConfig:
+        if not self.score_min < self.score_max:
+            raise ValueError(f"score_min {self.score_min} must be below score_max {self.score_max}")
+        return self
+
+    @property
+    def n_search(self) -> int:
+        """Search iterations (initial + infill); final repeats come after."""
+        return self.n_init + self.n_infill
+
+    @property
+    def n_total(self) -> int:
+        return self.n_init + self.n_infill + self.n_final
+
+
+class Proposal(BaseModel):
+    """A point to evaluate: ``params`` in raw units, validated against the run's space."""
+
+    model_config = ConfigDict(frozen=True)
+
+    iteration: int
+    phase: Phase
+    params: dict[str, float]
+
+
+class RunResult(BaseModel):
+    """Outcome of a finished run: the chosen point and its ``n_final`` scores; mean = result."""
+
+    model_config = ConfigDict(frozen=True)
+
+    best_params: dict[str, float]
+    final_scores: list[float]
+    final_mean: float
+    best_iteration: int = Field(description="search iteration whose point was chosen")

@@ -1,0 +1,134 @@
+"""Expected Quantile Improvement (Picheny, Ginsbourger, Richet & Caplin, Technometrics 2013).
+
+Pure functions over a posterior (``mu``, ``s`` arrays of the same shape), minimisation form
+(the engine uses ``y = −score``). With ``z = Φ⁻¹(β)``:
+
+- ``q_min = min_i [μ(x_i) + z·s(x_i)]`` over the evaluated points (:func:`quantile_min`);
+- ``m_Q = μ + z·sqrt(τ²s²/(τ²+s²))``, ``s_Q = s²/sqrt(τ²+s²)`` (:func:`quantile_moments`);
+- ``u = (q_min − m_Q)/s_Q``, ``EQI = (q_min − m_Q)Φ(u) + s_Q φ(u)``; EQI = 0 where ``s < 1e-6``.
+
+``variant="picheny"`` (default) is the formula above. ``variant="mlrmbo"`` reproduces mlrMBO's
+``infillCritEQI``, which writes the noise *sd* τ where Picheny has the variance τ² inside the
+``m_Q`` square root: ``m_Q = μ + z·sqrt(τ s²/(τ + s²))``.
+
+:func:`log_eqi` is the same criterion on a log scale, computed without underflow (for the
+CMA-ES ranking, where EQI underflows to 0 far from the data and every such point would tie).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from functools import lru_cache
+
+from scipy.special import erfcx, ndtr, ndtri
+
+EQIVariant = Literal["picheny", "mlrmbo"]
+S_MIN = 1e-6
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+_SQRT2 = math.sqrt(2.0)
+_SQRT_HALF_PI = math.sqrt(math.pi / 2.0)
+
+
+@lru_cache(maxsize=64)
+def z_of_beta(beta: float) -> float:
+    """``Φ⁻¹(β)``; ``β = 0.65`` gives 0.38532."""
+    if not 0.0 < beta < 1.0:
+        raise ValueError(f"beta must be in (0, 1), got {beta}")
+    return float(ndtri(beta))
+
+
+def quantile_min(mu_obs: np.ndarray, s_obs: np.ndarray, beta: float = 0.65) -> float:
+    """``q_min = min_i μ(x_i) + Φ⁻¹(β)·s(x_i)`` over the evaluated points ``(n,)``."""
+    return float(np.min(np.asarray(mu_obs) + z_of_beta(beta) * np.asarray(s_obs)))
+
+
+def quantile_moments(
+    mu: np.ndarray, s: np.ndarray, tau2: float, beta: float = 0.65, variant: EQIVariant = "picheny"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``m_Q`` and sd ``s_Q`` of the updated β-quantile at the candidates (same shape).
+
+    Picheny 2013: ``m_Q = μ + z·sqrt(τ²s²/(τ²+s²))``, ``s_Q = s²/sqrt(τ²+s²)``; with
+    ``variant="mlrmbo"`` the first τ² (both places inside ``m_Q``) is τ.
+    """
+    mu = np.asarray(mu, dtype=float)
+    s2 = np.asarray(s, dtype=float) ** 2
+    if not (math.isfinite(tau2) and tau2 >= 0.0):
+        raise ValueError(f"tau2 must be a finite variance >= 0, got {tau2}")
+    if variant == "picheny":
+        t = tau2
+    elif variant == "mlrmbo":
+        t = math.sqrt(tau2)  # mlrMBO's τ-for-τ² slip, kept for reproduction
+    else:
+        raise ValueError(f"unknown EQI variant {variant!r}; use 'picheny' or 'mlrmbo'")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m_q = mu + z_of_beta(beta) * np.sqrt(np.nan_to_num(t * s2 / (t + s2)))
+        s_q = np.nan_to_num(s2 / np.sqrt(tau2 + s2))
+    return m_q, s_q
+
+
+def eqi(
+    mu: np.ndarray,
+    s: np.ndarray,
+    q_min: float,
+    tau2: float,
+    beta: float = 0.65,
+    variant: EQIVariant = "picheny",
+) -> np.ndarray:
+    """EQI at candidates with posterior mean ``mu`` and sd ``s`` (arrays, same shape)."""
+    s = np.asarray(s, dtype=float)
+    m_q, s_q = quantile_moments(mu, s, tau2, beta, variant)
+    diff = q_min - m_q
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = diff / s_q
+        val = diff * ndtr(u) + s_q * np.exp(-0.5 * u * u) / _SQRT_2PI
+    return np.where(s < S_MIN, 0.0, val)
+
+
+def _log_h(u: np.ndarray) -> np.ndarray:
+    """``log(u Φ(u) + φ(u))`` for any real ``u``, without underflow or cancellation.
+
+    ``u > −1``: directly. ``u ≤ −1``: ``h(u) = φ(u)(1 − a·M(a))`` with ``a = −u`` and the Mills
+    ratio ``M(a) = sqrt(π/2)·erfcx(a/√2)``; for ``a ≥ 1e3`` the asymptote ``h ≈ φ(u)/a²``.
+    """
+    u = np.asarray(u, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        direct = np.log(u * ndtr(u) + np.exp(-0.5 * u * u) / _SQRT_2PI)
+        a = np.maximum(-u, 1.0)
+        inner = 1.0 - a * _SQRT_HALF_PI * erfcx(a / _SQRT2)
+        tail = np.where(a < 1e3, np.log(np.maximum(inner, 1e-300)), -2.0 * np.log(a))
+        asym = -0.5 * a * a - _LOG_SQRT_2PI + tail
+    return np.where(u > -1.0, direct, asym)
+
+
+def log_eqi(
+    mu: np.ndarray,
+    s: np.ndarray,
+    q_min: float,
+    tau2: float,
+    beta: float = 0.65,
+    variant: EQIVariant = "picheny",
+) -> np.ndarray:
+    """``log EQI`` (−inf where ``s < 1e-6``), exact in regions where :func:`eqi` underflows."""
+    s = np.asarray(s, dtype=float)
+    small = s < S_MIN
+    s_safe = np.where(small, 1.0, s)
+    m_q, s_q = quantile_moments(mu, s_safe, tau2, beta, variant)
+    u = (q_min - m_q) / s_q
+    return np.where(small, -np.inf, np.log(s_q) + _log_h(u))
+
+
+class EQI:
+    """EQI as a tiny object over a posterior: ``EQI(q_min, tau2, beta, variant)(mu, s)``."""
+
+    def __init__(self, q_min: float, tau2: float, beta: float = 0.65, variant: EQIVariant = "picheny") -> None:
+        self.q_min, self.tau2, self.beta, self.variant = float(q_min), float(tau2), float(beta), variant
+
+    def __call__(self, mu: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return eqi(mu, s, self.q_min, self.tau2, self.beta, self.variant)
+
+    def log(self, mu: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return log_eqi(mu, s, self.q_min, self.tau2, self.beta, self.variant)

@@ -1,0 +1,344 @@
+"""Gaussian-process surrogates with a scikit-learn-style interface.
+
+Two estimators, selected by :attr:`coordinator.bo.config.BOConfig.kernel` (never a silent
+substitute for one another):
+
+- :class:`MaternProductGP` (``kernel="matern32"``, default): our own exact GP, as DiceKriging's
+  ``km`` configured by mlrMBO for a noisy objective (algorithms.md, "Surrogate"):
+  tensor-product Matérn 3/2 ``k(x,x') = σ² Π_j (1 + √3|h_j|/θ_j) exp(−√3|h_j|/θ_j)``, constant
+  mean by generalised least squares, homoscedastic nugget τ² via ``α = σ²/(σ²+τ²)`` with the total
+  variance ``v = σ²+τ²`` concentrated out of the likelihood, ``θ_j ∈ [1e-10, 2·range_j]``,
+  ``α ∈ [0, 1−1e-8]``; ~20 random starts evaluated in one batch, the best refined by L-BFGS-B with
+  the analytic gradient.
+- :class:`SklearnARDGP` (``kernel="sklearn_ard_matern"``): scikit-learn's
+  ``GaussianProcessRegressor`` with ``ConstantKernel · Matern(ARD, nu=1.5) + WhiteKernel`` — a
+  Matérn of one scaled distance, not a product over dimensions.
+
+Both: ``fit(X, y)`` with ``X: (n, d)`` points (the BO engine passes the unit cube) and
+``y: (n,)`` values to *minimise* (the engine passes ``y = −score``); ``predict(X) -> (mean, sd)``
+in the units of ``y``, where ``sd`` is the predictive sd of a *noisy observation*,
+``s²(x) = σ² + τ² − c(x)ᵀC⁻¹c(x)`` (simple-kriging form, as mlr's ``regr.km`` predicts);
+``nugget_`` is τ² in the units of ``y²``; ``condition(X, y)`` returns a copy that keeps the fitted
+hyperparameters and conditions on other data (kriging believer).
+
+Outputs are standardised internally (``(y − mean)/sd``) before the likelihood is maximised; the
+GP with a GLS constant mean and concentrated variance is affine-equivariant, so this is
+equivalent to DiceKriging's unscaled fit and only helps the numerics. Every prediction and
+``nugget_`` is returned in the original units.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+from scipy.linalg import LinAlgError, cho_solve, cholesky, solve_triangular
+from scipy.optimize import minimize
+
+SQRT3 = math.sqrt(3.0)
+THETA_MIN = 1e-10
+ALPHA_MAX = 1.0 - 1e-8
+_JITTER = 1e-10  # added to the diagonal of the correlation matrix for a stable Cholesky
+
+
+def _as_generator(random_state: np.random.Generator | int | None) -> np.random.Generator:
+    if isinstance(random_state, np.random.Generator):
+        return random_state
+    if random_state is None:
+        raise ValueError("random_state is required (an int seed or a numpy Generator)")
+    return np.random.default_rng(random_state)
+
+
+def _standardise(y: np.ndarray) -> tuple[np.ndarray, float, float]:
+    mean = float(np.mean(y))
+    sd = float(np.std(y))
+    if not sd > 0.0:
+        sd = 1.0
+    return (y - mean) / sd, mean, sd
+
+
+def matern32_product_corr(A: np.ndarray) -> np.ndarray:
+    """Correlation from scaled distances ``A = √3|h|/θ`` of shape ``(..., d)`` -> ``(...)``.
+
+    ``Π_j (1 + a_j) exp(−a_j)`` computed as ``exp(−Σ a_j) · Π_j (1 + a_j)``.
+    """
+    return np.exp(-A.sum(axis=-1)) * np.prod(1.0 + A, axis=-1)
+
+
+class MaternProductGP:
+    """Exact GP, tensor-product Matérn 3/2 with an estimated nugget (DiceKriging-like).
+
+    Parameters
+    ----------
+    n_starts:
+        Random starts of the likelihood (evaluated in one batch); the best is refined.
+    n_refine:
+        How many of the best starts are refined by L-BFGS-B (1 = "keep the best, refine").
+    random_state:
+        ``numpy.random.Generator`` (consumed) or an int seed. Required: no hidden global RNG.
+    extra_starts:
+        Optional ``(k, d+1)`` rows ``[θ_1..θ_d, α]`` added to the random starts (e.g. the previous
+        fit's hyperparameters); rows outside the bounds of the current design are ignored.
+
+    Fitted attributes: ``theta_ (d,)`` length-scales in the units of ``X``, ``alpha_``,
+    ``sigma2_`` and ``nugget_`` (σ² and τ² in the units of ``y²``), ``beta_`` (GLS mean, units of
+    ``y``), ``nll_`` (concentrated negative log-likelihood of the standardised data).
+    """
+
+    def __init__(
+        self,
+        *,
+        n_starts: int = 20,
+        n_refine: int = 1,
+        random_state: np.random.Generator | int | None = None,
+        extra_starts: np.ndarray | None = None,
+        max_iter: int = 200,
+    ) -> None:
+        self.n_starts = n_starts
+        self.n_refine = n_refine
+        self.random_state = random_state
+        self.extra_starts = extra_starts
+        self.max_iter = max_iter
+
+    # -- likelihood ---------------------------------------------------------------------------
+    def _nll_grad(self, p: np.ndarray, D: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+        """Concentrated NLL and its analytic gradient in ``p = [log θ_1..log θ_d, α]``.
+
+        ``D: (n, n, d)`` absolute coordinate differences, ``y: (n,)`` standardised.
+        With ``K = αR + (1−α)I``, ``v̂ = rᵀK⁻¹r/n`` and ``r = y − β̂``:
+        ``NLL = ½(n log v̂ + log|K|)``; ``∂NLL/∂p = ½ Σ (K⁻¹ − aaᵀ/v̂) ⊙ ∂K/∂p`` with ``a = K⁻¹r``
+        (the GLS β̂ term vanishes at its optimum), ``∂K/∂log θ_j = α R ⊙ A_j²/(1+A_j)``,
+        ``∂K/∂α = R − I``.
+        """
+        n, _, d = D.shape
+        theta = np.exp(p[:d])
+        alpha = p[d]
+        A = D * (SQRT3 / theta)
+        R = matern32_product_corr(A)
+        K = alpha * R
+        K[np.diag_indices(n)] = 1.0 + _JITTER
+        try:
+            L = cholesky(K, lower=True, check_finite=False)
+        except LinAlgError:
+            return 1e25, np.zeros_like(p)
+        Kinv = cho_solve((L, True), np.eye(n), check_finite=False)
+        Ki1 = Kinv.sum(axis=1)
+        beta = float(Ki1 @ y) / float(Ki1.sum())
+        r = y - beta
+        a = Kinv @ r
+        v = float(r @ a) / n
+        if not v > 0.0:
+            return 1e25, np.zeros_like(p)
+        logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
+        nll = 0.5 * (n * math.log(v) + logdet)
+        W = Kinv - np.outer(a, a) / v
+        WR = W * R
+        g_theta = 0.5 * alpha * np.einsum("ij,ijk->k", WR, A * A / (1.0 + A))
+        g_alpha = 0.5 * (float(WR.sum()) - float(np.trace(W)))
+        return nll, np.concatenate([g_theta, [g_alpha]])
+
+    @staticmethod
+    def _batch_nll(P: np.ndarray, D: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """NLL of many parameter rows ``P: (S, d+1)`` at once (no gradient) -> ``(S,)``."""
+        n, _, d = D.shape
+        theta = np.exp(P[:, :d])
+        alpha = P[:, d]
+        A = D[None, :, :, :] * (SQRT3 / theta)[:, None, None, :]
+        R = matern32_product_corr(A)  # (S, n, n)
+        K = alpha[:, None, None] * R
+        idx = np.arange(n)
+        K[:, idx, idx] = 1.0 + _JITTER
+        out = np.full(P.shape[0], np.inf)
+        try:
+            L = np.linalg.cholesky(K)
+            ok = np.ones(P.shape[0], dtype=bool)
+        except np.linalg.LinAlgError:
+            L = np.zeros_like(K)
+            ok = np.zeros(P.shape[0], dtype=bool)
+            for s in range(P.shape[0]):
+                try:
+                    L[s] = np.linalg.cholesky(K[s])
+                    ok[s] = True
+                except np.linalg.LinAlgError:
+                    pass
+        rhs = np.stack([np.ones(n), y], axis=1)  # (n, 2)
+        Z = np.linalg.solve(L[ok], np.broadcast_to(rhs, (int(ok.sum()), n, 2)))  # L⁻¹[1, y]
+        z1, zy = Z[:, :, 0], Z[:, :, 1]
+        beta = np.sum(z1 * zy, axis=1) / np.sum(z1 * z1, axis=1)
+        zr = zy - beta[:, None] * z1
+        v = np.sum(zr * zr, axis=1) / n
+        logdet = 2.0 * np.sum(np.log(np.diagonal(L[ok], axis1=1, axis2=2)), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vals = 0.5 * (n * np.log(v) + logdet)
+        out[ok] = np.where(np.isfinite(vals), vals, np.inf)
+        return out
+
+    # -- estimator API ------------------------------------------------------------------------
+    def fit(self, X: np.ndarray, y: np.ndarray) -> MaternProductGP:
+        """Maximum-likelihood fit. ``X: (n, d)``, ``y: (n,)`` finite; returns ``self``."""
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        if X.ndim != 2 or X.shape[0] != y.shape[0] or X.shape[0] < 2:
+            raise ValueError(f"need X (n, d) and y (n,) with n >= 2; got {X.shape} and {y.shape}")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(y))):
+            raise ValueError("X and y must be finite")
+        rng = _as_generator(self.random_state)
+        n, d = X.shape
+        ys, self.y_mean_, self.y_sd_ = _standardise(y)
+        D = np.abs(X[:, None, :] - X[None, :, :])
+        ranges = X.max(axis=0) - X.min(axis=0)
+        ranges = np.where(ranges > 0, ranges, 1.0)
+        upper_theta = 2.0 * ranges
+        lo = np.concatenate([np.full(d, math.log(THETA_MIN)), [0.0]])
+        hi = np.concatenate([np.log(upper_theta), [ALPHA_MAX]])
+        # random starts: θ log-uniform in [range/20, 2·range], α uniform in [0.3, 0.99]
+        S = max(1, int(self.n_starts))
+        starts = np.empty((S, d + 1))
+        starts[:, :d] = np.log(ranges) + rng.uniform(math.log(0.05), math.log(2.0), size=(S, d))
+        starts[:, d] = rng.uniform(0.3, 0.99, size=S)
+        if self.extra_starts is not None:
+            ex = np.asarray(self.extra_starts, dtype=float).reshape(-1, d + 1)
+            ex = np.concatenate([np.log(np.maximum(ex[:, :d], THETA_MIN)), ex[:, d:]], axis=1)
+            inside = np.all((ex >= lo) & (ex <= hi), axis=1)
+            starts = np.concatenate([ex[inside], starts], axis=0)
+        vals = self._batch_nll(starts, D, ys)
+        order = np.argsort(vals, kind="stable")
+        best_p, best_f = starts[order[0]], float(vals[order[0]])
+        for k in order[: max(1, int(self.n_refine))]:
+            if not np.isfinite(vals[k]):
+                continue
+            res = minimize(
+                self._nll_grad,
+                starts[k],
+                args=(D, ys),
+                jac=True,
+                method="L-BFGS-B",
+                bounds=list(zip(lo, hi)),
+                options={"maxiter": self.max_iter},
+            )
+            if np.isfinite(res.fun) and res.fun < best_f:
+                best_p, best_f = np.clip(res.x, lo, hi), float(res.fun)
+        if not np.isfinite(best_f):
+            raise FloatingPointError("GP likelihood is not finite at any start (degenerate design)")
+        self.X_train_ = X
+        self.theta_ = np.exp(best_p[:d])
+        self.alpha_ = float(best_p[d])
+        self.nll_ = best_f
+        self._set_posterior(X, ys, beta=None, v=None)
+        return self
+
+    def _set_posterior(self, X: np.ndarray, ys: np.ndarray, beta: float | None, v: float | None) -> None:
+        """Cholesky, GLS mean and concentrated variance for fixed θ, α (standardised ``ys``)."""
+        n = X.shape[0]
+        A = np.abs(X[:, None, :] - X[None, :, :]) * (SQRT3 / self.theta_)
+        K = self.alpha_ * matern32_product_corr(A)
+        K[np.diag_indices(n)] = 1.0 + _JITTER
+        L = cholesky(K, lower=True, check_finite=False)
+        if beta is None:
+            Ki1 = cho_solve((L, True), np.ones(n), check_finite=False)
+            beta = float(Ki1 @ ys) / float(Ki1.sum())
+        a = cho_solve((L, True), ys - beta, check_finite=False)
+        if v is None:
+            v = float((ys - beta) @ a) / n
+        self.X_train_ = X
+        self.ys_train_ = ys
+        self.L_ = L
+        self.LinvT_ = solve_triangular(L, np.eye(n), lower=True, check_finite=False).T
+        self.c_ = SQRT3 / self.theta_
+        self.Xc_ = X * self.c_
+        self.a_ = a
+        self.beta_s_ = beta
+        self.v_s_ = v
+        scale2 = self.y_sd_**2
+        self.beta_ = self.y_mean_ + self.y_sd_ * beta
+        self.sigma2_ = scale2 * v * self.alpha_
+        self.nugget_ = scale2 * v * (1.0 - self.alpha_)
+
+    def cross_corr(self, Xs: np.ndarray) -> np.ndarray:
+        """``Xs: (m, d)`` -> ``(m, n)`` correlations with the training points."""
+        A = np.abs((Xs * self.c_)[:, None, :] - self.Xc_[None, :, :])
+        return np.exp(-A.sum(axis=-1)) * np.prod(1.0 + A, axis=-1)
+
+    def predict(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Xs: (m, d)`` -> ``(mean (m,), sd (m,))`` of a noisy observation, units of ``y``.
+
+        ``mean = β + c(x)ᵀC⁻¹(y − β)``, ``sd² = σ² + τ² − c(x)ᵀC⁻¹c(x)`` (rounding below 0 -> 0).
+        """
+        Xs = np.atleast_2d(np.asarray(Xs, dtype=float))
+        rho = self.cross_corr(Xs)  # (m, n)
+        mean_s = self.beta_s_ + self.alpha_ * (rho @ self.a_)
+        V = rho @ self.LinvT_  # rows: L⁻¹ρ(x)
+        var_s = self.v_s_ * (1.0 - self.alpha_**2 * np.einsum("ij,ij->i", V, V))
+        return self.y_mean_ + self.y_sd_ * mean_s, self.y_sd_ * np.sqrt(np.maximum(var_s, 0.0))
+
+    def condition(self, X: np.ndarray, y: np.ndarray) -> MaternProductGP:
+        """A copy with the same θ, α, σ², τ², β and output scaling, conditioned on ``(X, y)``."""
+        new = MaternProductGP(n_starts=self.n_starts, n_refine=self.n_refine, random_state=0)
+        new.theta_, new.alpha_, new.nll_ = self.theta_, self.alpha_, self.nll_
+        new.y_mean_, new.y_sd_ = self.y_mean_, self.y_sd_
+        ys = (np.asarray(y, dtype=float) - self.y_mean_) / self.y_sd_
+        new._set_posterior(np.asarray(X, dtype=float), ys, beta=self.beta_s_, v=self.v_s_)
+        return new
+
+    def hyperparameters(self) -> np.ndarray:
+        """``(d+1,)``: ``[θ_1..θ_d, α]`` (usable as ``extra_starts`` of a later fit)."""
+        return np.concatenate([self.theta_, [self.alpha_]])
+
+
+class SklearnARDGP:
+    """scikit-learn ``GaussianProcessRegressor`` with ``C·Matern(ARD, ν=1.5) + WhiteKernel``.
+
+    ``n_restarts`` extra random restarts of sklearn's L-BFGS-B (its ``n_restarts_optimizer``);
+    ``random_state`` a Generator (one int is drawn from it) or an int. ``normalize_y=True``.
+    Fitted: ``model_`` (the sklearn regressor), ``nugget_`` (τ², units of ``y²``).
+    """
+
+    def __init__(self, *, n_restarts: int = 3, random_state: np.random.Generator | int | None = None) -> None:
+        self.n_restarts = n_restarts
+        self.random_state = random_state
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> SklearnARDGP:
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.gaussian_process import GaussianProcessRegressor
+        from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        rng = _as_generator(self.random_state)
+        seed = int(rng.integers(0, 2**31 - 1))
+        d = X.shape[1]
+        ranges = X.max(axis=0) - X.min(axis=0)
+        upper = float(2.0 * max(ranges.max(), 1e-6))
+        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * Matern(
+            length_scale=np.full(d, 0.5 * upper), length_scale_bounds=(1e-3, upper), nu=1.5
+        ) + WhiteKernel(1e-2, (1e-8, 1.0))
+        model = GaussianProcessRegressor(
+            kernel=kernel, normalize_y=True, n_restarts_optimizer=int(self.n_restarts), random_state=seed
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            model.fit(X, y)
+        self.model_ = model
+        self._set_nugget()
+        return self
+
+    def _set_nugget(self) -> None:
+        scale = float(np.atleast_1d(self.model_._y_train_std)[0])
+        self.nugget_ = float(self.model_.kernel_.k2.noise_level) * scale**2
+
+    def predict(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``Xs: (m, d)`` -> ``(mean, sd)``; sd includes the white noise (noisy observation)."""
+        mean, sd = self.model_.predict(np.atleast_2d(Xs), return_std=True)
+        return np.asarray(mean, dtype=float).reshape(-1), np.asarray(sd, dtype=float).reshape(-1)
+
+    def condition(self, X: np.ndarray, y: np.ndarray) -> SklearnARDGP:
+        """Same fitted kernel (optimizer off), conditioned on ``(X, y)``."""
+        from sklearn.gaussian_process import GaussianProcessRegressor
+
+        new = SklearnARDGP(n_restarts=self.n_restarts, random_state=0)
+        model = GaussianProcessRegressor(kernel=self.model_.kernel_, normalize_y=True, optimizer=None)
+        model.fit(np.asarray(X, dtype=float), np.asarray(y, dtype=float))
+        new.model_ = model
+        new._set_nugget()
+        return new

@@ -1,0 +1,157 @@
+"""Maximising the infill criterion with CMA-ES (``cmaes.CMA``) in the unit cube.
+
+As mlrMBO's ``"cmaes"`` infill optimiser (cmaesr) — first run from the best *observed* point,
+IPOP restarts that double the population and keep the last mean — with algorithms.md's changes:
+the unit cube with σ₀ = 0.25 (cmaesr: 0.5 in raw units), the box handled by ``cmaes.CMA``'s
+``bounds`` (resampling, then clipping: a sample is never outside the cube), a generation cap,
+and a few extra starts: the best points of one vectorised screen of uniform random points. Every ``CMA`` is seeded from the run's Generator.
+
+Stopping per CMA-ES run: ``CMA.should_stop()`` (checked every 5 generations), the cap, the population's sd in every coordinate
+below ``tol_x``, or the best value improving by less than ``tol_fun`` over 10 generations.
+An IPOP restart is given only to a lane (start) that holds the best value found so far, and is
+skipped when a run converged to the point where its previous run ended: restarting there would
+only repeat the work ("fewer restarts when converged").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from cmaes import CMA
+
+
+@dataclass(frozen=True)
+class CMASettings:
+    sigma0: float = 0.25
+    ipop_restarts: int = 1
+    random_starts: int = 1
+    max_generations: int | None = None  # None: 100·d
+    tol_fun: float = 1e-2  # on log EQI: 1 % of EQI
+    tol_x: float = 1e-2
+    max_resampling: int = 5
+    screen_size: int = 500
+
+
+@dataclass
+class CMAResult:
+    x: np.ndarray  # (d,) best point, unit cube
+    value: float  # criterion value there
+    n_evals: int
+    n_generations: int
+
+
+class _Lane:
+    """One start's chain of CMA-ES runs (the first, then its IPOP restarts)."""
+
+    def __init__(self, mean: np.ndarray, settings: CMASettings, rng: np.random.Generator) -> None:
+        self.settings = settings
+        self.restarts_left = settings.ipop_restarts
+        self._new_run(mean, None, rng)
+
+    def _new_run(self, mean: np.ndarray, popsize: int | None, rng: np.random.Generator) -> None:
+        d = mean.shape[0]
+        self.es = CMA(
+            mean=mean,
+            sigma=self.settings.sigma0,
+            bounds=np.tile([0.0, 1.0], (d, 1)),
+            seed=int(rng.integers(0, 2**31 - 1)),
+            population_size=popsize,
+            n_max_resampling=self.settings.max_resampling,
+        )
+        self.gens = 0
+        self.history: list[float] = []
+
+    def ask(self) -> np.ndarray:
+        return np.array([self.es.ask() for _ in range(self.es.population_size)])
+
+    def tell(
+        self,
+        X: np.ndarray,
+        vals: np.ndarray,
+        cap: int,
+        rng: np.random.Generator,
+        global_best: float,
+        ends: list[np.ndarray],
+    ) -> bool:
+        """Update with the generation's values; returns False when this lane has finished.
+
+        A stopped run gets its IPOP restart only while the lane holds the best value found by any
+        lane (restarting a lane stuck in a worse basin rarely pays) and unless it ended within
+        0.01 (unit cube, max-norm) of where an earlier run of any lane ended (``ends``, shared).
+        """
+        st = self.settings
+        # cmaes minimises; -inf (EQI = 0) becomes a large finite loss, ranked last
+        self.es.tell([(x, float(-v) if np.isfinite(v) else 1e300) for x, v in zip(X, vals)])
+        self.gens += 1
+        best = float(np.max(vals))
+        self.history.append(best if not self.history else max(best, self.history[-1]))
+        converged = bool(np.all(X.std(axis=0) < st.tol_x)) or (
+            len(self.history) > 10 and self.history[-1] - self.history[-11] < st.tol_fun
+        )
+        stop = converged or self.gens >= cap or (self.gens % 5 == 0 and self.es.should_stop())
+        if not stop:
+            return True
+        end = np.clip(self.es.mean, 0.0, 1.0)
+        same = any(float(np.max(np.abs(end - e))) < 1e-2 for e in ends)
+        ends.append(end)
+        leading = self.history[-1] >= global_best - self.settings.tol_fun
+        if self.restarts_left == 0 or same or not leading:
+            return False
+        # IPOP: double the population, keep the last mean (as cmaesr)
+        self.restarts_left -= 1
+        self._new_run(end, 2 * self.es.population_size, rng)
+        return True
+
+
+def maximise(
+    f: Callable[[np.ndarray], np.ndarray],
+    x_start: np.ndarray,
+    rng: np.random.Generator,
+    settings: CMASettings = CMASettings(),
+    screen: np.ndarray | None = None,
+) -> CMAResult:
+    """Maximise ``f`` over ``[0, 1]^d``.
+
+    ``f: (m, d) -> (m,)`` is vectorised; the CMA-ES runs of all starts advance in lockstep so
+    that one call of ``f`` scores every start's population. ``-inf`` is allowed (ranked last).
+    ``x_start: (d,)`` the first start (the best observed point). The other starts are the best
+    of ``screen_size`` uniform random points (``random_starts`` of them, distinct), i.e. random
+    starts made useful by one vectorised screening. ``rng`` is consumed: the screen and one int
+    seed per ``CMA``.
+    """
+    x_start = np.asarray(x_start, dtype=float).reshape(-1)
+    d = x_start.shape[0]
+    cap = settings.max_generations or 100 * d
+    best_x, best_v = x_start.copy(), float(f(x_start[None, :])[0])
+    n_evals, n_gens = 1, 0
+    starts = [x_start]
+    if settings.random_starts > 0:
+        R = rng.random((max(settings.screen_size, settings.random_starts), d))
+        rv = np.asarray(f(R), dtype=float)
+        n_evals += R.shape[0]
+        order = np.argsort(-rv, kind="stable")
+        if rv[order[0]] > best_v:
+            best_v, best_x = float(rv[order[0]]), R[order[0]].copy()
+        starts += [R[i] for i in order[: settings.random_starts]]
+    lanes = [_Lane(np.clip(s, 0.0, 1.0), settings, rng) for s in starts]
+    ends: list[np.ndarray] = []
+    while lanes:
+        pops = [lane.ask() for lane in lanes]
+        allX = np.vstack(pops)
+        allv = np.asarray(f(allX), dtype=float)
+        n_evals += allX.shape[0]
+        n_gens += len(lanes)
+        i = int(np.argmax(allv))
+        if allv[i] > best_v:
+            best_v, best_x = float(allv[i]), allX[i].copy()
+        keep = []
+        k = 0
+        for lane, X in zip(lanes, pops):
+            vals = allv[k : k + X.shape[0]]
+            k += X.shape[0]
+            if lane.tell(X, vals, cap, rng, best_v, ends):
+                keep.append(lane)
+        lanes = keep
+    return CMAResult(x=best_x, value=best_v, n_evals=n_evals, n_generations=n_gens)
