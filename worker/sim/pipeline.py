@@ -1,0 +1,233 @@
+"""The grasp-detection pipeline: depth (height) image + 9 parameters -> ranked grasp candidates.
+
+Pure numpy/scipy; no PyBullet. This is the "black box" the farm tunes (our stand-in for the
+paper's Kamido). Every length is in millimetres, every image is a top-down **orthographic**
+height map: ``height_mm: (H, W)`` float, height above the bin floor, pixel ``(r, c)`` centred
+at world ``x = x0 + (c + 0.5) px``, ``y = y0 - (r + 0.5) px`` (see :class:`ImageGeometry`).
+
+The parameters (``docs/simulator.md`` has the full story):
+
+====  =====================================  ======  ===========
+name  meaning                                unit    default box
+====  =====================================  ======  ===========
+p1    yaw offset added to the grasp axis     deg     [-20, 20]
+p2    grip force of each finger              N       [5, 15]
+p3    finger opening before descent          mm      [16, 100]
+p4    approach depth below the peak          mm      [5, 30]
+p5    segmentation band below the peak       mm      [5, 30]
+p6    grasp-window radius                    mm      [5, 40]
+p7    search radius around the bin centre    mm      [30, 300]
+p8    finger collision tolerance             mm      [5, 20]
+p9    depth smoothing (Gaussian sigma)       mm      [1, 10]
+====  =====================================  ======  ===========
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from shared.space import DEFAULT_SPACE, SearchSpace
+
+#: the documented default point: the centre of the default box
+DEFAULT_POINT: dict[str, float] = {
+    p.name: round((p.lo + p.hi) / 2.0, 6) for p in DEFAULT_SPACE.parameters
+}
+
+#: finger geometry shared with the gripper model (mm)
+FINGER_THICKNESS_MM = 8.0  # along the closing axis
+FINGER_WIDTH_MM = 20.0  # across the closing axis
+#: a pixel counts as "object" (not bin floor) when this far above the floor (mm)
+MIN_OBJECT_HEIGHT_MM = 4.0
+#: at most this many peaks are examined per image
+MAX_PEAKS = 12
+
+
+@dataclass(frozen=True)
+class GraspParams:
+    """The 9 parameters, validated, in their physical units (see the module table)."""
+
+    yaw_offset_deg: float
+    grip_force_n: float
+    opening_mm: float
+    depth_mm: float
+    band_mm: float
+    window_mm: float
+    search_radius_mm: float
+    collision_tol_mm: float
+    smoothing_mm: float
+
+    @classmethod
+    def from_point(cls, point: Mapping[str, float], space: SearchSpace = DEFAULT_SPACE) -> GraspParams:
+        """Validate ``point`` (all of p1..p9, inside the bounds; raises SearchSpaceError)."""
+        v = space.validate_point(point)
+        return cls(v["p1"], v["p2"], v["p3"], v["p4"], v["p5"], v["p6"], v["p7"], v["p8"], v["p9"])
+
+
+@dataclass(frozen=True)
+class ImageGeometry:
+    """Where the orthographic height map lies in the world.
+
+    ``x0_mm``/``y0_mm``: world x of the left image edge and world y of the top edge;
+    ``px_mm``: pixel size; ``roi``: (H, W) bool mask of pixels inside the bin's inner walls.
+    """
+
+    x0_mm: float
+    y0_mm: float
+    px_mm: float
+    centre_mm: tuple[float, float]
+    roi: np.ndarray
+
+    def pixel_to_world(self, r: float, c: float) -> tuple[float, float]:
+        return self.x0_mm + (c + 0.5) * self.px_mm, self.y0_mm - (r + 0.5) * self.px_mm
+
+    def world_to_pixel(self, x: float, y: float) -> tuple[float, float]:
+        return (self.y0_mm - y) / self.px_mm - 0.5, (x - self.x0_mm) / self.px_mm - 0.5
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One grasp: centre (mm, world), closing-axis yaw (rad), heights (mm above the floor)."""
+
+    x_mm: float
+    y_mm: float
+    yaw_rad: float
+    top_mm: float  # peak height of the segment
+    grasp_mm: float  # finger-tip height to descend to (top - depth, floored)
+    opening_mm: float
+    clearance_mm: float  # how far the finger footprints lie below the collision limit
+    flatness_mm: float  # sd of the smoothed height in the grasp window
+    rank: float
+    peak_rc: tuple[int, int]
+
+
+@dataclass(frozen=True)
+class Detection:
+    """What the pipeline saw: the smoothed map and the ranked candidates (best first).
+
+    ``rejected``: (x_mm, y_mm, reason) of peaks that did not make a candidate.
+    """
+
+    smoothed_mm: np.ndarray
+    candidates: tuple[Candidate, ...]
+    rejected: tuple[tuple[float, float, str], ...]
+
+    @property
+    def best(self) -> Candidate | None:
+        return self.candidates[0] if self.candidates else None
+
+
+def _disk(radius_px: float) -> np.ndarray:
+    r = max(1, int(math.ceil(radius_px)))
+    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+    return (xx * xx + yy * yy) <= radius_px * radius_px + 1e-9
+
+
+def _finger_footprint_max(
+    height: np.ndarray, geo: ImageGeometry, cx: float, cy: float, yaw: float, offset_mm: float
+) -> float:
+    """Highest surface (mm) under a finger rectangle centred ``offset_mm`` along the closing axis."""
+    ux, uy = math.cos(yaw), math.sin(yaw)  # closing axis
+    vx, vy = -uy, ux  # across
+    fx, fy = cx + ux * offset_mm, cy + uy * offset_mm
+    half_t, half_w = FINGER_THICKNESS_MM / 2.0, FINGER_WIDTH_MM / 2.0
+    reach = math.hypot(half_t, half_w)
+    r0, c0 = geo.world_to_pixel(fx, fy)
+    rad = reach / geo.px_mm + 1
+    h, w = height.shape
+    rlo, rhi = max(0, int(r0 - rad)), min(h, int(r0 + rad) + 2)
+    clo, chi = max(0, int(c0 - rad)), min(w, int(c0 + rad) + 2)
+    if rlo >= rhi or clo >= chi:  # the finger is outside the image: outside the bin, blocked
+        return math.inf
+    rr, cc = np.mgrid[rlo:rhi, clo:chi]
+    wx = geo.x0_mm + (cc + 0.5) * geo.px_mm - fx
+    wy = geo.y0_mm - (rr + 0.5) * geo.px_mm - fy
+    a = wx * ux + wy * uy
+    b = wx * vx + wy * vy
+    inside = (np.abs(a) <= half_t) & (np.abs(b) <= half_w)
+    if not inside.any():
+        return math.inf
+    return float(height[rr[inside], cc[inside]].max())
+
+
+def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
+    """Find, check and rank grasp candidates in ``height_mm`` ((H, W) mm above the bin floor).
+
+    1. smooth with a Gaussian of sigma ``p9``;
+    2. peaks: pixels that are the maximum within a square of half-side ``p6`` (the grasp window),
+       inside the bin and within ``p7`` of the bin centre, higher than 4 mm;
+    3. segment each peak: the connected region within ``p5`` below the peak;
+    4. grasp window = segment pixels within ``p6`` of the peak: its centroid is the grasp
+       centre, its principal (major) axis the object axis; fingers close across it, turned by
+       ``p1`` degrees;
+    5. reject the grasp when the raw surface under either finger footprint (opening ``p3``)
+       rises above ``top - p4 + p8`` (finger-tip height plus the collision tolerance);
+    6. rank by peak height + 0.5 x clearance (capped at 20 mm) - window roughness (sd).
+    """
+    px = geo.px_mm
+    smoothed = ndimage.gaussian_filter(height_mm, sigma=params.smoothing_mm / px, mode="nearest")
+    h, w = smoothed.shape
+    rr, cc = np.mgrid[0:h, 0:w]
+    xw = geo.x0_mm + (cc + 0.5) * px
+    yw = geo.y0_mm - (rr + 0.5) * px
+    dist_c = np.hypot(xw - geo.centre_mm[0], yw - geo.centre_mm[1])
+    search = geo.roi & (dist_c <= params.search_radius_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
+    win_px = params.window_mm / px
+    # maxima within the grasp window (outside-ROI pixels count, so a peak beside a wall is a peak)
+    local_max = ndimage.maximum_filter(smoothed, size=2 * int(round(win_px)) + 1, mode="nearest")
+    peaks = np.argwhere(search & (smoothed >= local_max))
+    if len(peaks) == 0:
+        return Detection(smoothed, (), ())
+    order = np.lexsort((peaks[:, 1], peaks[:, 0], -smoothed[peaks[:, 0], peaks[:, 1]]))
+    peaks = peaks[order]
+    # drop plateau duplicates: keep a peak only if no kept peak lies within the window radius
+    kept: list[tuple[int, int]] = []
+    for r, c in peaks:
+        if all((r - kr) ** 2 + (c - kc) ** 2 > win_px * win_px for kr, kc in kept):
+            kept.append((int(r), int(c)))
+        if len(kept) >= MAX_PEAKS:
+            break
+
+    cands: list[Candidate] = []
+    rejected: list[tuple[float, float, str]] = []
+    for r, c in kept:
+        top = float(smoothed[r, c])
+        band = (smoothed >= top - params.band_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
+        r0, r1 = max(0, int(r - win_px) - 1), min(h, int(r + win_px) + 2)
+        c0, c1 = max(0, int(c - win_px) - 1), min(w, int(c + win_px) + 2)
+        sub_band = band[r0:r1, c0:c1]
+        labels, _ = ndimage.label(sub_band)
+        lab = labels[r - r0, c - c0]
+        win = (labels == lab) & (((rr[r0:r1, c0:c1] - r) ** 2 + (cc[r0:r1, c0:c1] - c) ** 2) <= win_px * win_px)
+        px_x = xw[r0:r1, c0:c1][win]
+        px_y = yw[r0:r1, c0:c1][win]
+        pwx, pwy = geo.pixel_to_world(r, c)
+        if len(px_x) < 4:
+            rejected.append((pwx, pwy, "window too small"))
+            continue
+        cx, cy = float(px_x.mean()), float(px_y.mean())
+        cov = np.cov(np.vstack([px_x - cx, px_y - cy]))
+        evals, evecs = np.linalg.eigh(cov)
+        major = evecs[:, 1]
+        axis_yaw = math.atan2(major[1], major[0])
+        yaw = axis_yaw + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
+        yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
+        grasp = max(top - params.depth_mm, 2.0)
+        limit = grasp + params.collision_tol_mm
+        off = params.opening_mm / 2.0 + FINGER_THICKNESS_MM / 2.0
+        f1 = _finger_footprint_max(height_mm, geo, cx, cy, yaw, off)
+        f2 = _finger_footprint_max(height_mm, geo, cx, cy, yaw, -off)
+        foot = max(f1, f2)
+        if foot > limit:
+            rejected.append((cx, cy, f"finger collision ({foot:.0f} mm > {limit:.0f} mm)"))
+            continue
+        clearance = limit - foot
+        flat = float(smoothed[r0:r1, c0:c1][win].std())
+        rank = top + 0.5 * min(clearance, 20.0) - flat
+        cands.append(Candidate(cx, cy, yaw, top, grasp, params.opening_mm, clearance, flat, rank, (r, c)))
+    cands.sort(key=lambda k: (-k.rank, k.peak_rc))
+    return Detection(smoothed, tuple(cands), tuple(rejected))

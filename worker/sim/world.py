@@ -1,0 +1,503 @@
+"""The simulated bin-picking cell: bin, heap, deposit box, top-down camera, parallel-jaw gripper.
+
+One :class:`BinWorld` owns one fresh ``BulletClient(DIRECT)``; every PyBullet call goes through
+it (never the implicit default client). Units: metres, kilograms, seconds, radians (the grasp
+pipeline works in mm; conversions happen here).
+
+Layout (world frame, z up): the bin's inner floor is the square-ish rectangle
+``|x| <= BIN_HALF_X``, ``|y| <= BIN_HALF_Y`` at ``z = 0`` with vertical walls ``WALL_HEIGHT``
+high; the deposit box is beside it at ``x = DEPOSIT_X``; the camera looks straight down from
+``CAMERA_Z`` with an orthographic projection covering ``VIEW_HALF_X`` x ``VIEW_HALF_Y``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.evaluation import SimSettings
+from shared.objects import ObjectSpec
+from worker.sim.assets import ObjectAssets
+from worker.sim.pipeline import FINGER_THICKNESS_MM, FINGER_WIDTH_MM, Candidate, ImageGeometry
+
+BIN_HALF_X = 0.15
+BIN_HALF_Y = 0.11
+WALL_HEIGHT = 0.12
+WALL_THICK = 0.015
+DEPOSIT_X = 0.40  # centre of the deposit box (outside the camera's view)
+DEPOSIT_HALF = 0.08
+CAMERA_Z = 1.0
+VIEW_HALF_X = 0.18
+VIEW_HALF_Y = 0.135
+DEPTH_NOISE_MM = 0.8  # Gaussian sensor noise (sd) added to every height pixel
+#: an object is "escaped" (physics blow-up) beyond this distance from the bin centre (m)
+WORLD_RADIUS = 3.0
+#: or moving faster than this (m/s)
+MAX_SPEED = 30.0
+#: gripper geometry (m)
+FINGER_LEN = 0.08
+PALM_HALF = (0.07, 0.02, 0.01)
+MAX_HALF_OPENING = 0.052
+FINGER_FRICTION = 1.0
+GEAR_RATIO = -1.0
+PARK = (0.0, 1.5, 1.0)  # where the gripper waits, far outside the camera view
+#: motion profile
+DESCENT_SPEED = 0.25  # m/s
+CLEARANCE_ABOVE = 0.02  # the gripper is teleported this far above the peak before descending
+GUARD_FORCE = 12.0  # N: force-guarded descent stops above this total contact force
+CLOSE_SPEED = 0.4  # m/s per finger
+CLOSE_TIME = 0.15  # s
+LIFT_HEIGHT = 0.10
+LIFT_SPEED = 0.4
+HOLD_TIME = 0.1
+TRANSPORT_ACCEL = 10.0  # m/s^2, bang-bang horizontal move of the acceleration test
+TRANSPORT_TIME = 0.2
+SLIP_LIMIT = 0.02  # m: moving more than this relative to the gripper after the lift is a slip
+SETTLE_SPEED = 0.02  # m/s (and rad/s x 0.05 m): below this the heap counts as settled
+
+
+class PhysicsBlowUp(Exception):
+    """Internal: an object has a NaN pose, left the world, or moves absurdly fast."""
+
+
+class TimeLimitReached(Exception):
+    """Internal: the evaluation's wall-clock limit passed (checked between physics steps)."""
+
+
+@dataclass
+class StepClock:
+    """Counts simulated steps and enforces the evaluation's wall-clock deadline."""
+
+    dt: float
+    deadline: float  # time.monotonic() value
+    steps: int = 0
+
+    def tick(self, n: int = 1) -> None:
+        self.steps += n
+        if time.monotonic() > self.deadline:
+            raise TimeLimitReached()
+
+
+@dataclass
+class GraspResult:
+    """What happened to one executed grasp (see :meth:`BinWorld.execute_grasp`)."""
+
+    status: str  # "delivered" | "dropped" | "missed"
+    reason: str
+    body: int | None = None
+    sim_time_s: float = 0.0
+
+
+@dataclass
+class BinWorld:
+    """A fresh physics world for one evaluation; build with :meth:`create`."""
+
+    client: object  # pybullet_utils.bullet_client.BulletClient
+    settings: SimSettings
+    spec: ObjectSpec
+    assets: ObjectAssets
+    rng: np.random.Generator
+    clock: StepClock
+    bodies: list[int] = field(default_factory=list)
+    gripper: int = -1
+    grip_cid: int = -1
+    geometry: ImageGeometry | None = None
+    _view: list[float] = field(default_factory=list)
+    _proj: list[float] = field(default_factory=list)
+    _col: int = -1
+    _vis: int = -1
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(
+        cls, spec: ObjectSpec, assets: ObjectAssets, settings: SimSettings, seed: int, deadline: float
+    ) -> BinWorld:
+        import pybullet
+        from pybullet_utils import bullet_client
+
+        client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline))
+        c = client
+        c.resetSimulation()
+        c.setGravity(0, 0, -9.81)
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=settings.dt,
+            numSolverIterations=settings.solver_iterations,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+        )
+        w._build_bin()
+        w._build_gripper()
+        w._build_camera()
+        w._col = c.createCollisionShapeArray(
+            shapeTypes=[pybullet.GEOM_MESH] * len(assets.hull_files),
+            fileNames=[str(f) for f in assets.hull_files],
+        )
+        w._vis = c.createVisualShape(pybullet.GEOM_MESH, fileName=str(assets.visual_file), rgbaColor=[0.8, 0.5, 0.2, 1])
+        if w._col < 0 or w._vis < 0:
+            from shared.errors import MeshError
+
+            raise MeshError(f"PyBullet could not load the meshes of {spec.name!r} from {assets.visual_file.parent}")
+        return w
+
+    def close(self) -> None:
+        try:
+            self.client.disconnect()
+        except Exception:  # already disconnected: nothing to release
+            pass
+
+    def _static_box(self, half, pos, rgba=(0.55, 0.55, 0.6, 1), visible: bool = True) -> int:
+        import pybullet
+
+        c = self.client
+        col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+        vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba)) if visible else -1
+        return c.createMultiBody(0, col, vis, basePosition=pos)
+
+    def _build_bin(self) -> None:
+        t, hx, hy, hz = WALL_THICK, BIN_HALF_X, BIN_HALF_Y, WALL_HEIGHT / 2
+        # floor (its top face is z = 0; thick, so nothing tunnels through; not rendered: an
+        # empty pixel reads as floor, and not drawing it halves TinyRenderer's time) and walls
+        self.bin_parts = [
+            self._static_box([hx + 2 * t, hy + 2 * t, 0.05], [0, 0, -0.05], visible=False),
+            self._static_box([t, hy + 2 * t, hz], [hx + t, 0, hz]),
+            self._static_box([t, hy + 2 * t, hz], [-hx - t, 0, hz]),
+            self._static_box([hx, t, hz], [0, hy + t, hz]),
+            self._static_box([hx, t, hz], [0, -hy - t, hz]),
+        ]
+        d, dh = DEPOSIT_HALF, 0.04
+        self.deposit_parts = [
+            self._static_box([d, d, t], [DEPOSIT_X, 0, -t], (0.3, 0.6, 0.3, 1)),
+            self._static_box([t, d, dh], [DEPOSIT_X + d + t, 0, dh]),
+            self._static_box([t, d, dh], [DEPOSIT_X - d - t, 0, dh]),
+            self._static_box([d, t, dh], [DEPOSIT_X, d + t, dh]),
+            self._static_box([d, t, dh], [DEPOSIT_X, -d - t, dh]),
+        ]
+        for b in self.bin_parts + self.deposit_parts:
+            self.client.changeDynamics(b, -1, lateralFriction=0.6)
+
+    def _build_gripper(self) -> None:
+        import pybullet
+
+        c = self.client
+        ft, fw = FINGER_THICKNESS_MM / 2000.0, FINGER_WIDTH_MM / 2000.0
+        palm_col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=list(PALM_HALF))
+        palm_vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=list(PALM_HALF), rgbaColor=[0.2, 0.2, 0.8, 1])
+        fhalf = [ft, fw, FINGER_LEN / 2]
+        f_col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=fhalf)
+        f_vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=fhalf, rgbaColor=[0.1, 0.1, 0.6, 1])
+        # finger link frames sit at the joint; the box centre is offset so that joint value q is
+        # the distance of the inner finger face from the gripper axis. Base frame: palm centre;
+        # finger tips are at z = -(PALM_HALF[2] + FINGER_LEN) in the base frame.
+        zc = -(PALM_HALF[2] + FINGER_LEN / 2)
+        self.gripper = c.createMultiBody(
+            baseMass=0.6,
+            baseCollisionShapeIndex=palm_col,
+            baseVisualShapeIndex=palm_vis,
+            basePosition=list(PARK),
+            linkMasses=[0.05, 0.05],
+            linkCollisionShapeIndices=[f_col, f_col],
+            linkVisualShapeIndices=[f_vis, f_vis],
+            linkPositions=[[ft, 0, zc], [-ft, 0, zc]],
+            linkOrientations=[[0, 0, 0, 1], [0, 0, 0, 1]],
+            linkInertialFramePositions=[[0, 0, 0], [0, 0, 0]],
+            linkInertialFrameOrientations=[[0, 0, 0, 1], [0, 0, 0, 1]],
+            linkParentIndices=[0, 0],
+            linkJointTypes=[pybullet.JOINT_PRISMATIC, pybullet.JOINT_PRISMATIC],
+            linkJointAxis=[[1, 0, 0], [-1, 0, 0]],
+        )
+        for j in (0, 1):
+            c.changeDynamics(self.gripper, j, lateralFriction=FINGER_FRICTION, spinningFriction=0.002,
+                             frictionAnchor=1, jointLowerLimit=0.0, jointUpperLimit=MAX_HALF_OPENING,
+                             jointLimitForce=200)
+            c.setJointMotorControl2(self.gripper, j, pybullet.VELOCITY_CONTROL, targetVelocity=0, force=0)
+        # a real parallel jaw's fingers are mechanically coupled: keep q0 == q1
+        gear = c.createConstraint(self.gripper, 0, self.gripper, 1, pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0])
+        c.changeConstraint(gear, gearRatio=GEAR_RATIO, erp=0.2, maxForce=500)
+        self.grip_cid = c.createConstraint(
+            self.gripper, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(PARK)
+        )
+        c.changeConstraint(self.grip_cid, list(PARK), maxForce=400)
+
+    def _build_camera(self) -> None:
+        """A perspective camera straight above the bin (TinyRenderer has no orthographic mode
+        that keeps depth); :meth:`render_height_mm` re-projects its depth into an orthographic
+        height map on the pipeline's square pixel grid."""
+        c = self.client
+        self._view = list(c.computeViewMatrix([0, 0, CAMERA_Z], [0, 0, 0], [0, 1, 0]))
+        self._near, self._far = CAMERA_Z - WALL_HEIGHT - 0.25, CAMERA_Z + 0.05
+        wpx, hpx = self.settings.image_width, self.settings.image_height
+        fov = 2.0 * math.degrees(math.atan(VIEW_HALF_Y / CAMERA_Z))
+        self._proj = list(c.computeProjectionMatrixFOV(fov, wpx / hpx, self._near, self._far))
+        P = np.asarray(self._proj, float).reshape(4, 4)  # column-major: P[0,0], P[1,1] are the focal terms
+        self._fx, self._fy = float(P[0, 0]), float(P[1, 1])
+        px_mm = 2000.0 * VIEW_HALF_X / wpx
+        rr, cc = np.mgrid[0:hpx, 0:wpx]
+        self._ndc_x = (2.0 * (cc + 0.5) / wpx - 1.0)
+        self._ndc_y = (1.0 - 2.0 * (rr + 0.5) / hpx)
+        xw = -VIEW_HALF_X * 1000 + (cc + 0.5) * px_mm
+        yw = VIEW_HALF_Y * 1000 - (rr + 0.5) * px_mm
+        roi = (np.abs(xw) < BIN_HALF_X * 1000) & (np.abs(yw) < BIN_HALF_Y * 1000)
+        self.geometry = ImageGeometry(-VIEW_HALF_X * 1000, VIEW_HALF_Y * 1000, px_mm, (0.0, 0.0), roi)
+
+    # ------------------------------------------------------------------ heap
+    def _random_drop_pose(self, z: float) -> tuple[list[float], list[float]]:
+        m = 0.6 * max(self.assets.extents_m[:2]) / 2 + 0.01
+        mx, my = max(BIN_HALF_X - m, 0.02), max(BIN_HALF_Y - m, 0.02)
+        pos = [float(self.rng.uniform(-mx, mx)), float(self.rng.uniform(-my, my)), z]
+        q = self.rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        return pos, [float(x) for x in q]
+
+    def build_heap(self) -> None:
+        """Drop ``n_instances`` objects one above the other into the bin and let them settle."""
+        import pybullet
+
+        c = self.client
+        gap = max(self.assets.extents_m) + 0.01
+        for i in range(self.settings.n_instances):
+            pos, orn = self._random_drop_pose(WALL_HEIGHT * 0.5 + 0.05 + i * gap)
+            b = c.createMultiBody(self.spec.mass_kg, self._col, self._vis, basePosition=pos, baseOrientation=orn)
+            c.changeDynamics(b, -1, lateralFriction=self.spec.friction, rollingFriction=0.0005,
+                             spinningFriction=0.001, linearDamping=0.05, angularDamping=0.05, frictionAnchor=1,
+                             activationState=pybullet.ACTIVATION_STATE_ENABLE_SLEEPING)
+            self.bodies.append(b)
+        self.settle(max_time=1.5 + 0.15 * self.settings.n_instances)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.client.stepSimulation()
+            self.clock.tick()
+
+    def settle(self, max_time: float, min_time: float = 0.1, wake: bool = False) -> None:
+        """Step until every object is still (checked every 6 steps) or ``max_time`` passed; then
+        put every object to sleep (they wake on contact). ``wake``: wake every object first."""
+        import pybullet
+
+        c = self.client
+        if wake:
+            for b in self.bodies:
+                c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP)
+        steps_max = int(max_time / self.settings.dt)
+        steps_min = int(min_time / self.settings.dt)
+        done = 0
+        while done < steps_max:
+            self.step(6)
+            done += 6
+            if done < steps_min:
+                continue
+            moving = False
+            for b in self.bodies:
+                v, wv = c.getBaseVelocity(b)
+                if math.hypot(*v) > SETTLE_SPEED or 0.05 * math.hypot(*wv) > SETTLE_SPEED:
+                    moving = True
+                    break
+            if not moving:
+                break
+        self.check_sanity()
+        for b in self.bodies:
+            c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_SLEEP)
+
+    def check_sanity(self) -> None:
+        """Raise :class:`PhysicsBlowUp` if any object has a NaN pose, escaped, or flies."""
+        c = self.client
+        for i, b in enumerate(self.bodies):
+            pos, orn = c.getBasePositionAndOrientation(b)
+            v, _ = c.getBaseVelocity(b)
+            if not all(math.isfinite(x) for x in (*pos, *orn, *v)):
+                raise PhysicsBlowUp(f"object {i} has a non-finite pose or velocity {pos}")
+            if math.hypot(*pos) > WORLD_RADIUS or pos[2] < -0.5:
+                raise PhysicsBlowUp(f"object {i} escaped the world (position {tuple(round(x, 3) for x in pos)})")
+            if math.hypot(*v) > MAX_SPEED:
+                raise PhysicsBlowUp(f"object {i} moves at {math.hypot(*v):.1f} m/s")
+
+    def in_bin(self, b: int) -> bool:
+        pos, _ = self.client.getBasePositionAndOrientation(b)
+        return abs(pos[0]) < BIN_HALF_X and abs(pos[1]) < BIN_HALF_Y and -0.02 < pos[2] < WALL_HEIGHT + 0.3
+
+    def refill(self, b: int) -> None:
+        """Drop object ``b`` back into the bin from above (keeps the heap's size constant)."""
+        import pybullet
+
+        pos, orn = self._random_drop_pose(WALL_HEIGHT + 0.04)
+        self.client.resetBasePositionAndOrientation(b, pos, orn)
+        self.client.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0])
+        self.client.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP)
+
+    def reset_escaped(self) -> list[int]:
+        """Refill every object whose pose is broken or outside the world; return their indices."""
+        out = []
+        c = self.client
+        for i, b in enumerate(self.bodies):
+            pos, orn = c.getBasePositionAndOrientation(b)
+            if not all(math.isfinite(x) for x in (*pos, *orn)) or math.hypot(*pos) > WORLD_RADIUS or pos[2] < -0.5:
+                self.refill(b)
+                out.append(i)
+        return out
+
+    def shake(self) -> None:
+        """Shake the bin: give every object a random kick (seeded), then let the heap settle."""
+        import pybullet
+
+        c = self.client
+        for b in self.bodies:
+            v = [float(self.rng.uniform(-0.4, 0.4)), float(self.rng.uniform(-0.4, 0.4)), float(self.rng.uniform(0.3, 0.8))]
+            wv = [float(x) for x in self.rng.uniform(-4, 4, size=3)]
+            c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP)
+            c.resetBaseVelocity(b, v, wv)
+        self.settle(max_time=1.2, min_time=0.3)
+
+    # ------------------------------------------------------------------ camera
+    def render_height_mm(self, *, noise: bool = True, rgb: bool = False):
+        """Top-down orthographic height map ``(H, W)`` in mm above the bin floor (+ RGB if asked).
+
+        The perspective depth image is back-projected to world points, which are binned into
+        the orthographic grid of :attr:`geometry` keeping the highest point per cell (cells no
+        point lands in keep the perspective pixel's own height). Floor pixels read 0; noise:
+        Gaussian ``DEPTH_NOISE_MM`` sd from the world's RNG.
+        """
+        import pybullet
+
+        c = self.client
+        wpx, hpx = self.settings.image_width, self.settings.image_height
+        img = c.getCameraImage(wpx, hpx, self._view, self._proj, renderer=pybullet.ER_TINY_RENDERER,
+                               flags=pybullet.ER_NO_SEGMENTATION_MASK, shadow=0)
+        d = np.asarray(img[3], dtype=np.float64).reshape(hpx, wpx)
+        n, f = self._near, self._far
+        ze = f * n / (f - (f - n) * d)  # eye-space depth (m)
+        z = np.maximum(CAMERA_Z - ze, 0.0)
+        x = self._ndc_x * ze / self._fx
+        y = self._ndc_y * ze / self._fy
+        geo = self.geometry
+        assert geo is not None
+        cols = np.floor((x * 1000 - geo.x0_mm) / geo.px_mm).astype(np.int64)
+        rows = np.floor((geo.y0_mm - y * 1000) / geo.px_mm).astype(np.int64)
+        ok = (rows >= 0) & (rows < hpx) & (cols >= 0) & (cols < wpx)
+        height = z * 1000.0  # perspective pixel heights as the fallback for empty cells
+        grid = np.full((hpx, wpx), -1.0)
+        np.maximum.at(grid, (rows[ok], cols[ok]), height[ok])
+        height = np.where(grid >= 0, grid, height)
+        if noise:
+            height = height + self.rng.normal(0.0, DEPTH_NOISE_MM, size=height.shape)
+        if rgb:
+            colour = np.asarray(img[2], dtype=np.uint8).reshape(hpx, wpx, 4)[:, :, :3]
+            return height, colour
+        return height
+
+    # ------------------------------------------------------------------ gripper
+    def _set_fingers(self, half_opening: float) -> None:
+        import pybullet
+
+        q = min(max(half_opening, 0.0), MAX_HALF_OPENING)
+        for j in (0, 1):
+            self.client.resetJointState(self.gripper, j, q, 0.0)
+            self.client.setJointMotorControl2(self.gripper, j, pybullet.POSITION_CONTROL, targetPosition=q, force=50)
+
+    def _teleport(self, pos, orn) -> None:
+        self.client.resetBasePositionAndOrientation(self.gripper, pos, orn)
+        self.client.resetBaseVelocity(self.gripper, [0, 0, 0], [0, 0, 0])
+        self.client.changeConstraint(self.grip_cid, list(pos), orn, maxForce=400)
+
+    def park(self) -> None:
+        self._teleport(list(PARK), [0, 0, 0, 1])
+        self._set_fingers(MAX_HALF_OPENING)
+
+    def _contact_force(self) -> float:
+        return sum(cp[9] for cp in self.client.getContactPoints(bodyA=self.gripper))
+
+    def _held_bodies(self) -> list[int]:
+        """Objects touching both fingers."""
+        a = {cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper, linkIndexA=0)}
+        b = {cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper, linkIndexA=1)}
+        return sorted(x for x in a & b if x in self.bodies)
+
+    def _touching(self) -> list[int]:
+        return sorted({cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper) if cp[2] in self.bodies})
+
+    def _move(self, start, end, orn, duration: float, guard: bool = False) -> bool:
+        """Move the gripper base along a straight line under physics; True if the guard tripped."""
+        n = max(1, int(round(duration / self.settings.dt)))
+        s, e = np.asarray(start, float), np.asarray(end, float)
+        for k in range(1, n + 1):
+            p = s + (e - s) * (k / n)
+            self.client.changeConstraint(self.grip_cid, [float(x) for x in p], orn, maxForce=400)
+            self.step()
+            if guard and self._contact_force() > GUARD_FORCE:
+                return True
+        return False
+
+    def execute_grasp(self, cand: Candidate, force_n: float) -> GraspResult:
+        """Run one grasp on ``cand`` (mm, world frame): teleport above it, force-guarded descent,
+        close with ``force_n`` per finger, lift, hold, transport acceleration test.
+        """
+        import pybullet
+
+        c = self.client
+        steps0 = self.clock.steps
+        orn = list(c.getQuaternionFromEuler([0, 0, cand.yaw_rad]))
+        tip_off = PALM_HALF[2] + FINGER_LEN  # base z - tip z
+        x, y = cand.x_mm / 1000.0, cand.y_mm / 1000.0
+        z_top = cand.top_mm / 1000.0 + CLEARANCE_ABOVE + tip_off
+        z_goal = cand.grasp_mm / 1000.0 + tip_off
+        self._set_fingers(cand.opening_mm / 2000.0)
+        self._teleport([x, y, z_top], orn)
+        guard = self._move([x, y, z_top], [x, y, z_goal], orn, (z_top - z_goal) / DESCENT_SPEED, guard=True)
+        base, _ = c.getBasePositionAndOrientation(self.gripper)
+        # close: velocity-controlled fingers, force-limited to the grip force
+        for j in (0, 1):
+            c.setJointMotorControl2(self.gripper, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED,
+                                    force=force_n)
+        self.step(int(CLOSE_TIME / self.settings.dt))
+        held0 = self._held_bodies()
+        pre_z = {b: c.getBasePositionAndOrientation(b)[0][2] for b in self.bodies}
+        lifted = [base[0], base[1], base[2] + LIFT_HEIGHT]
+        self._move(base, lifted, orn, LIFT_HEIGHT / LIFT_SPEED)
+        # the grasped object has left the heap: freeze the rest of the heap until the gripper
+        # has gone (it settles afterwards), so hold and transport only simulate what is held
+        held_now = set(self._touching())
+        for b in self.bodies:
+            if b not in held_now:
+                c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_SLEEP)
+        self.step(int(HOLD_TIME / self.settings.dt))
+        held = [b for b in self._touching() if c.getBasePositionAndOrientation(b)[0][2] > pre_z.get(b, 0.0) + 0.5 * LIFT_HEIGHT]
+        sim_t = lambda: (self.clock.steps - steps0) * self.settings.dt  # noqa: E731
+        if not held:
+            what = "closed on nothing" if not held0 else "lost during the lift"
+            why = f"{what}{' (descent stopped by the force guard)' if guard else ''}"
+            return GraspResult("missed", why, None, sim_t())
+        body = held[0]
+        rel0 = self._relative(body)
+        z_lift = c.getBasePositionAndOrientation(body)[0][2]
+        # transport acceleration test: bang-bang along +x towards the deposit box
+        half = TRANSPORT_TIME / 2
+        n = int(round(half / self.settings.dt))
+        p0 = np.asarray(lifted, float)
+        for k in range(1, 2 * n + 1):
+            t = k * self.settings.dt
+            d = 0.5 * TRANSPORT_ACCEL * t * t if t <= half else (
+                TRANSPORT_ACCEL * half * half - 0.5 * TRANSPORT_ACCEL * (2 * half - t) ** 2)
+            p = p0 + np.array([d, 0.0, 0.0])
+            c.changeConstraint(self.grip_cid, [float(v) for v in p], orn, maxForce=400)
+            self.step()
+        self.step(int(0.05 / self.settings.dt))
+        still = body in self._touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
+        slip = float(np.linalg.norm(self._relative(body) - rel0))
+        if not still or slip > SLIP_LIMIT:
+            why = "fell out of the fingers during transport" if not still else f"slipped {1000 * slip:.0f} mm in the fingers"
+            return GraspResult("dropped", why, body, sim_t())
+        return GraspResult("delivered", f"held ({1000 * slip:.0f} mm slip)", body, sim_t())
+
+    def _relative(self, body: int) -> np.ndarray:
+        g, go = self.client.getBasePositionAndOrientation(self.gripper)
+        b, _ = self.client.getBasePositionAndOrientation(body)
+        inv_p, inv_o = self.client.invertTransform(g, go)
+        rel, _ = self.client.multiplyTransforms(inv_p, inv_o, b, [0, 0, 0, 1])
+        return np.asarray(rel, float)
+
+    def release_to_deposit(self, body: int) -> None:
+        """Carry a delivered object kinematically (nothing touches) into the deposit box."""
+        self.client.resetBasePositionAndOrientation(body, [DEPOSIT_X, 0.0, 0.03], [0, 0, 0, 1])
+        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
