@@ -158,15 +158,19 @@ class RunSpec(BaseModel):
         """Seed of the run's BO engine: from (campaign seed, run index), never from time."""
         return derive_seed(self.campaign_seed, self.run_index, -1)
 
-    def eval_seed(self, iteration: int) -> int:
+    def eval_seed(self, iteration: int, redo: int = 0) -> int:
         """Simulator seed of one evaluation: from (campaign seed, run index, iteration) only, so a
-        redone job (new attempt) gets the same score."""
+        redone job (new dispatch attempt) gets the same score. ``redo`` > 0 numbers the
+        re-proposals of an iteration whose evaluation failed (the BO failure policy
+        ``repropose``): each gets its own seed, still independent of timing."""
+        if redo:
+            return derive_seed(self.campaign_seed, self.run_index, iteration, redo)
         return derive_seed(self.campaign_seed, self.run_index, iteration)
 
 
-def derive_seed(campaign_seed: int, run_index: int, iteration: int) -> int:
-    """A 31-bit seed from ``(campaign_seed, run_index, iteration)`` via numpy's SeedSequence."""
-    words = [int(campaign_seed), int(run_index), int(iteration) + 1]
+def derive_seed(campaign_seed: int, run_index: int, iteration: int, redo: int = 0) -> int:
+    """A 31-bit seed from ``(campaign_seed, run_index, iteration[, redo])`` via numpy's SeedSequence."""
+    words = [int(campaign_seed), int(run_index), int(iteration) + 1] + ([int(redo)] if redo else [])
     return int(np.random.SeedSequence(words).generate_state(1, dtype=np.uint32)[0] >> 1)
 
 

@@ -8,7 +8,10 @@ record an evaluation with the BO state snapshot, finish the run).
 Determinism: a run asks only when it has no pending iteration, and always the same number of
 points for a given phase (the whole initial design, ``batch_size`` infill points, the whole final
 phase), so its sequence of asks and tells does not depend on timing. Evaluation seeds come from
-:meth:`RunSpec.eval_seed` (campaign seed, run index, iteration), never from the attempt.
+:meth:`RunSpec.eval_seed` (campaign seed, run index, iteration), never from the dispatch attempt.
+An iteration whose evaluation failed may be re-proposed by the engine (failure policy
+``repropose``): the re-proposal is a new evaluation, with job id ``{run_id}/{it}.{k}``, seed
+``eval_seed(it, k)`` and record attempt id ``k`` (the k-th evaluation of that iteration).
 
 While the machine is ``ASKING`` its BO engine is lent to the command executor (:class:`Ask`
 carries it); the machine does not touch it until :class:`Proposed` or :class:`AskFailed` comes back.
@@ -87,6 +90,7 @@ class SetupDone:
     message: str | None = None
     told: int = 0  # evaluations already told (restored run)
     best: float | None = None  # best observed score so far (restored run)
+    recorded: dict[int, int] | None = None  # evaluations recorded per iteration (restored run)
 
 
 @dataclass(frozen=True)
@@ -169,7 +173,11 @@ class SubmitJob:
 
 @dataclass(frozen=True)
 class Record:
-    """Write one evaluation (or a poisoned job) and the BO state after its tell, in one transaction."""
+    """Write one evaluation (or a poisoned job) and the BO state after its tell, in one transaction.
+
+    ``attempt_id``: the evaluation's number within its iteration (0, or k for the k-th
+    re-proposal), which keys the episodic row with ``(run_id, iteration)``; the dispatcher's own
+    attempt counter (re-dispatches after lost workers) is not part of the key."""
 
     run_id: str
     iteration: int
@@ -235,6 +243,9 @@ class RunMachine:
     final_mean: float | None = None
     pending: dict[int, SubmitJob] = field(default_factory=dict)
     phase: str | None = None
+    #: evaluations recorded per iteration: > 0 when a failed one is re-proposed (new job id,
+    #: new seed, next record attempt id)
+    recorded: dict[int, int] = field(default_factory=dict)
 
     @property
     def run_id(self) -> str:
@@ -312,6 +323,7 @@ class RunMachine:
         self.message = ev.message
         self.told = ev.told
         self.best = ev.best
+        self.recorded = dict(ev.recorded or {})
         self.phase = _phase_name(ev.bo.phase)
         cmds: list[Command] = []
         if not isinstance(ev, Resumed):
@@ -395,13 +407,15 @@ class RunMachine:
     def _after_tell(self, job: SubmitJob, attempt_id: int, worker_id: str, outcome: EvalOutcome) -> list[Command]:
         assert self.bo is not None  # noqa: S101
         del self.pending[job.iteration]
+        redo = self.recorded.get(job.iteration, 0)
+        self.recorded[job.iteration] = redo + 1
         self.told += 1
         self.phase = _phase_name(self.bo.phase)
         cmds: list[Command] = [
             Record(
                 self.run_id,
                 job.iteration,
-                attempt_id,
+                redo,
                 worker_id,
                 job.phase,
                 job.request,
@@ -445,15 +459,16 @@ class RunMachine:
 
     def _job(self, proposal: Any) -> SubmitJob:
         it = int(proposal.iteration)
+        redo = self.recorded.get(it, 0)
         req = EvalRequest(
             object_name=self.spec.object_name,
             object_hash=self.object_hash,
             params={k: float(v) for k, v in dict(proposal.params).items()},
-            seed=self.spec.eval_seed(it),
+            seed=self.spec.eval_seed(it, redo),
             settings=self.spec.settings,
         )
         return SubmitJob(
-            job_id=f"{self.run_id}/{it}",
+            job_id=f"{self.run_id}/{it}" if not redo else f"{self.run_id}/{it}.{redo}",
             run_id=self.run_id,
             iteration=it,
             phase=_phase_name(proposal.phase),

@@ -720,7 +720,10 @@ class Coordinator:
                 m = self.machines[spec.run_id]
                 r = stored.get(spec.run_id)
                 evals = self.store.evaluations(run_id=spec.run_id) if r is not None else []
-                told = len({e.iteration for e in evals})
+                told = len(evals)
+                recorded: dict[int, int] = {}
+                for e in evals:
+                    recorded[e.iteration] = recorded.get(e.iteration, 0) + 1
                 scores = [e.score for e in evals if e.score is not None and e.phase.value != "final"]
                 best = max(scores) if scores else None
                 if r is not None and r.status in ("done", "aborted", "cancelled"):
@@ -732,7 +735,7 @@ class Coordinator:
                 elif r is not None and r.bo_state is not None:
                     bo = self.bo_restore(r.bo_state)
                     msg = f"similar object: {r.similar_object}" if r.similar_object else None
-                    self._execute(m, m.handle(Resumed(bo, source=r.similar_object, message=msg, told=told, best=best)))
+                    self._execute(m, m.handle(Resumed(bo, source=r.similar_object, message=msg, told=told, best=best, recorded=recorded)))
                 else:
                     to_start.append(m)
             known_done = all(self.machines[r].state.is_finished() for r in cs.runs if self.machines[r].spec.role == "known")
@@ -886,7 +889,8 @@ class Coordinator:
 
 
 def _iteration_of(job_id: str) -> int:
-    return int(job_id.rsplit("/", 1)[1])
+    """``run/12`` or the re-proposal ``run/12.1`` -> 12."""
+    return int(job_id.rsplit("/", 1)[1].split(".", 1)[0])
 
 
 def _slug(name: str) -> str:

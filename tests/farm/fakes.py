@@ -185,7 +185,8 @@ class FakeDispatcher:
         self.submitted: list[Any] = []
         self.cancelled: list[str] = []
         self.worker = FakeWorker("fake-w1", slots)
-        self.fail_next: set[str] = set()
+        self.fail_next: set[str] = set()  # job ids poisoned on their next run
+        self.bad_outcome: set[str] = set()  # job ids whose evaluation FAILS (a FAILED outcome)
 
     def submit(self, job: Any) -> None:
         self.submitted.append(job)
@@ -217,7 +218,10 @@ class FakeDispatcher:
         self._fill()
         n = 0
         for job in self.inflight:
-            if job.job_id in self.fail_next:
+            if job.job_id in self.bad_outcome:
+                out = EvalOutcome(status=EvalStatus.FAILED, failure_reason="physics blew up", evaluator="fake")
+                self.events.put(JobDone(job.job_id, 1, self.worker.worker_id, out))
+            elif job.job_id in self.fail_next:
                 self.fail_next.discard(job.job_id)
                 self.events.put(JobFailed(job.job_id, 3, self.worker.worker_id, "worker lost", True))
             else:

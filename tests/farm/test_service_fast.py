@@ -70,7 +70,9 @@ def restore(state):
     return FakeBO.from_state(state)
 
 
-def make_coord(tmp_path, disp=None, db="m.duckdb"):
+def make_coord(tmp_path, disp=None, db="m.duckdb", real_bo=False):
+    from coordinator.service import default_bo_factory, default_bo_restore
+
     store = MemoryStore.open(tmp_path / db)
     made = []
     disp = disp or FakeDispatcher(slots=2)
@@ -79,8 +81,8 @@ def make_coord(tmp_path, disp=None, db="m.duckdb"):
         disp,
         resolver=ObjectResolver(store, use_catalogue=False, extra=OBJECTS),
         meta=FakeMeta(),
-        bo_factory=factory(made),
-        bo_restore=restore,
+        bo_factory=default_bo_factory if real_bo else factory(made),
+        bo_restore=default_bo_restore if real_bo else restore,
         job_spec=JobSpec,
     )
     return c, disp, made
@@ -189,24 +191,58 @@ def test_poisoned_job_is_recorded_and_told_as_failure(tmp_path):
     assert len(ev) == 5
 
 
-def test_resume_from_the_file_gives_the_same_results(tmp_path):
+@pytest.mark.parametrize("real_bo", [False, True], ids=["fake-bo", "real-bo"])
+def test_resume_from_the_file_gives_the_same_results(tmp_path, real_bo):
     # uninterrupted
-    c, disp, _ = make_coord(tmp_path, db="a.duckdb")
+    c, disp, _ = make_coord(tmp_path, db="a.duckdb", real_bo=real_bo)
     c.submit(CAMPAIGN)
     run_until_idle(c, disp)
     ref = [(r[0].split("/", 1)[1], r[1], r[2]) for r in results(c.store)]
     ref_evals = sorted((e.run_id.split("/", 1)[1], e.iteration, e.seed, e.score) for e in c.store.evaluations())
     c.close()
     # interrupted after 12 evaluations, restarted on the same file (state lost with the process)
-    c1, d1, _ = make_coord(tmp_path, db="b.duckdb")
+    c1, d1, _ = make_coord(tmp_path, db="b.duckdb", real_bo=real_bo)
     c1.submit(CAMPAIGN)
     run_until_idle(c1, d1, stop_after=12)
     c1.close()
     c1.store.close()
-    c2, d2, _ = make_coord(tmp_path, db="b.duckdb")
+    c2, d2, _ = make_coord(tmp_path, db="b.duckdb", real_bo=real_bo)
     assert c2.resume() == 1
     run_until_idle(c2, d2)
     got = [(r[0].split("/", 1)[1], r[1], r[2]) for r in results(c2.store)]
     got_evals = sorted((e.run_id.split("/", 1)[1], e.iteration, e.seed, e.score) for e in c2.store.evaluations())
     assert got == ref
     assert got_evals == ref_evals  # nothing lost, nothing redone
+
+
+def test_real_bo_engine_failed_evaluation_is_reproposed(tmp_path):
+    """The real BORun behind the loop: a FAILED evaluation is re-proposed (policy `repropose`) as
+    a new job with its own seed and record attempt id; the campaign still ends complete."""
+    from coordinator.service import default_bo_factory, default_bo_restore
+
+    store = MemoryStore.open(tmp_path / "m.duckdb")
+    disp = FakeDispatcher(slots=2)
+    c = Coordinator(
+        store,
+        disp,
+        resolver=ObjectResolver(store, use_catalogue=False, extra=OBJECTS),
+        meta=FakeMeta(),
+        bo_factory=default_bo_factory,
+        bo_restore=default_bo_restore,
+        job_spec=JobSpec,
+    )
+    cid, _ = c.submit("name: real\nobjects: [obj_a]\nbudget: {n_init: 3, n_infill: 2, n_final: 2}\nbatch_size: 2\nseed: 3\n")
+    disp.bad_outcome.add(f"{cid}/r000/1")
+    run_until_idle(c, disp, limit_s=60)
+    ev = store.evaluations()
+    keys = sorted((e.iteration, e.attempt_id) for e in ev)
+    assert keys == [(0, 0), (1, 0), (1, 1), (2, 0), (3, 0), (4, 0), (5, 0), (6, 0)]
+    spec = c.machines[f"{cid}/r000"].spec
+    seeds = {(e.iteration, e.attempt_id): e.seed for e in ev}
+    assert seeds[(1, 0)] == spec.eval_seed(1) and seeds[(1, 1)] == spec.eval_seed(1, 1) != seeds[(1, 0)]
+    assert f"{cid}/r000/1.1" in [j.job_id for j in disp.submitted]
+    (res,) = store.run_results()
+    assert len(res.final_scores) == 2 and store.get_run(f"{cid}/r000").status == "done"
+    # the infill batch of 2 was asked at once (q = batch_size)
+    infill_jobs = [j for j in disp.submitted if 3 <= j.iteration <= 4]
+    assert len(infill_jobs) == 2
