@@ -171,7 +171,15 @@ def _short(data: bytes, n: int = 120) -> str:
     return s + ("..." if len(data) > n else "")
 
 
-def decode(data: bytes | bytearray | memoryview | str, expect: type[M] | None = None) -> Message:
+def decode_as(data: bytes | bytearray | memoryview | str, cls: type[M]) -> M:
+    """:func:`decode` that also requires the message to be a ``cls`` (typed for callers)."""
+    msg = decode(data, cls)
+    if not isinstance(msg, cls):  # pragma: no cover - decode already checked
+        raise ProtocolError(f"expected a {cls.KIND!r} message")
+    return msg
+
+
+def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | None = None) -> Message:
     """Bytes -> the message they encode; :class:`ProtocolError` if malformed.
 
     ``expect``: if given, the message must be of that class (else ProtocolError), which lets a
