@@ -22,6 +22,7 @@ Messages and where they travel (details in docs/protocol.md):
 from __future__ import annotations
 
 import math
+import re
 from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
 
 import pydantic_core
@@ -166,6 +167,9 @@ CORE_ADAPTER: TypeAdapter[Any] = TypeAdapter(CoreMessage)
 
 
 # --- decoding ---------------------------------------------------------------------------------
+_NONFINITE = re.compile(rb"(?<![\"\w])-?(NaN|Infinity)(?![\"\w])")
+
+
 def _short(data: bytes, n: int = 120) -> str:
     s = data[:n].decode("utf-8", "replace")
     return s + ("..." if len(data) > n else "")
@@ -191,7 +195,8 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
     try:
         obj = pydantic_core.from_json(raw, allow_inf_nan=False)
     except ValueError as e:
-        raise ProtocolError(f"message is not valid JSON ({e}): {_short(raw)!r}") from None
+        hint = " (NaN and Infinity are not allowed: every number must be finite)" if _NONFINITE.search(raw) else ""
+        raise ProtocolError(f"message is not valid JSON{hint} ({e}): {_short(raw)!r}") from None
     if not isinstance(obj, dict):
         raise ProtocolError(f"message must be a JSON object, got {type(obj).__name__}: {_short(raw)!r}")
     v = obj.get("v")
