@@ -113,7 +113,7 @@ class MetaLearner(Protocol):
     """Meta-learning the set-up of a ``bounds``/``seed`` run needs (runs on the proposal executor)."""
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]: ...
-    def reduced_bounds(self, source: str) -> Bounds: ...
+    def reduced_bounds(self, source: str, seed: int) -> Bounds: ...
     def seed_points(self, source: str, k: int) -> list[dict[str, float]]: ...
 
 
@@ -177,27 +177,59 @@ class ObjectResolver:
 
 
 class MemoryMetaLearner:
-    """The default meta-learner over the memory: PointNet similarity (``coordinator.meta.similarity``)
-    and the paper's bounds reducer (``coordinator.meta.bounds``)."""
+    """The default meta-learner over the memory: the similarity module
+    (``coordinator.meta.similarity.SimilarityModel``, PointNet when its checkpoint is found)
+    and the paper's bounds reducer (``coordinator.meta.bounds``). Features are cached in the
+    memory (``object_features``), reduced bounds stored with their provenance."""
 
-    def __init__(self, store: MemoryStore, resolver: ObjectResolver) -> None:
+    def __init__(self, store: MemoryStore, resolver: ObjectResolver, model: Any = None) -> None:
         self.store = store
         self.resolver = resolver
+        self._model = model
+        self._lock = threading.Lock()
+
+    def _feature(self, model: Any, name: str) -> Any:
+        import numpy as np
+
+        from memory.records import FeatureRecord
+
+        for rec in self.store.get_features(model.descriptor, model.model_version):
+            if rec.object_name == name:
+                return np.asarray(rec.feature, dtype=float)
+        spec = self.resolver.spec(name)
+        data = self.resolver.asset(spec.mesh_sha256) if spec is not None else None
+        if data is None:
+            raise MetaLearningError(f"no mesh for object {name!r}: cannot compute its shape feature")
+        f = model.feature(data)
+        self.store.put_feature(
+            FeatureRecord(object_name=name, descriptor=model.descriptor, model_version=model.model_version, feature=[float(x) for x in f])
+        )
+        return f
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]:
-        from coordinator.meta import similarity
+        from coordinator.meta.similarity import SimilarityModel
 
-        found = similarity.most_similar(target, candidates, store=self.store)
-        return (found[0], float(found[1])) if isinstance(found, tuple) else (str(found), None)
+        with self._lock:
+            if self._model is None:
+                self._model = SimilarityModel()
+            model = self._model
+            q = self._feature(model, target)
+            known = {c: self._feature(model, c) for c in candidates}
+        name, dist = model.nearest(q, known, k=1)[0]
+        return str(name), float(dist)
 
-    def reduced_bounds(self, source: str) -> Bounds:
-        from coordinator.meta import bounds as reducer
+    def reduced_bounds(self, source: str, seed: int) -> Bounds:
+        from coordinator.meta.bounds import reduce_bounds_for_object
 
-        rec = reducer.reduce_from_memory(self.store, source)
-        return dict(rec.bounds)
+        runs = [r.run_id for r in self.store.list_runs(object_name=source) if r.status == "done" and r.bounds is None]
+        if not runs:
+            raise MetaLearningError(f"known object {source!r} has no finished run in the default bounds to reduce from")
+        red = reduce_bounds_for_object(self.store, source, rng=seed, runs=runs)
+        self.store.put_reduced_bounds(red.to_record(source))
+        return dict(red.space.bounds())
 
     def seed_points(self, source: str, k: int) -> list[dict[str, float]]:
-        results = sorted(self.store.run_results(source), key=lambda r: -r.final_mean)
+        results = sorted(self.store.run_results(source), key=lambda r: (-r.final_mean, r.run_id))
         if not results:
             raise MetaLearningError(f"known object {source!r} has no finished run to seed from")
         return [dict(r.best_params) for r in results[:k]]
@@ -472,7 +504,7 @@ class Coordinator:
                         )
                     source, distance = self.meta.most_similar(spec.object_name, done)
                 if spec.condition is Condition.BOUNDS:
-                    bounds = self.meta.reduced_bounds(source)
+                    bounds = self.meta.reduced_bounds(source, spec.campaign_seed)
                     space = DEFAULT_SPACE.with_bounds(bounds)
                 else:
                     k = max(1, spec.budget.n_init // 2)

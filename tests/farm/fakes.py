@@ -134,33 +134,7 @@ def trivial_score(params: dict[str, float], seed: int) -> float:
     return int.from_bytes(hashlib.sha256(blob).digest()[:4], "big") % 10001 / 100.0
 
 
-@dataclass(frozen=True)
-class JobSpec:
-    job_id: str
-    campaign_id: str
-    run_id: str
-    iteration: int
-    request: Any
-    timeout_s: float
-    priority: int = 0
-    obj: Any = None
-
-
-@dataclass(frozen=True)
-class JobDone:
-    job_id: str
-    attempt_id: int
-    worker_id: str
-    outcome: Any
-
-
-@dataclass(frozen=True)
-class JobFailed:
-    job_id: str
-    attempt_id: int
-    worker_id: str
-    reason: str
-    poisoned: bool
+from coordinator.dispatch import JobDone, JobFailed, JobSpec  # noqa: E402,F401 - the real types
 
 
 @dataclass

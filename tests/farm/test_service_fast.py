@@ -48,7 +48,7 @@ class FakeMeta:
         self.calls.append(("similar", target, tuple(candidates)))
         return candidates[0], 0.25
 
-    def reduced_bounds(self, source):
+    def reduced_bounds(self, source, seed):
         self.calls.append(("bounds", source))
         return {n: (p.lo, p.lo + 0.5 * p.width) for n, p in zip(DEFAULT_SPACE.names, DEFAULT_SPACE.parameters)}
 
