@@ -251,6 +251,7 @@ def register(app: typer.Typer) -> None:
         console.print(
             f"coordinator on {where}, memory {db}: {len(svc.coordinator.campaigns)} unfinished campaign(s) resumed; Ctrl-C stops",
             highlight=False,
+            soft_wrap=True,
         )
         try:
             svc.serve_forever()
