@@ -276,6 +276,23 @@ def check_objects(campaign: Campaign, known_objects: Collection[str], *, where: 
         raise UnknownObjectError(f"{where}: invalid campaign:\n" + "\n".join(errors))
 
 
+def check_bo(campaign: Campaign, where: str = "campaign") -> None:
+    """Validate the campaign's ``bo`` overrides against the real ``coordinator.bo.BOConfig``
+    (raises :class:`ConfigError` naming the field, e.g. ``bo.beta: ...``)."""
+    from coordinator.bo import BOConfig
+
+    clash = sorted(set(campaign.bo) & {"n_init", "n_infill", "n_final"})
+    if clash:
+        raise ConfigError(f"{where}: invalid campaign:\n  bo.{clash[0]}: set the budget under `budget`, not `bo`")
+    try:
+        BOConfig(**{**campaign.bo, **campaign.budget.model_dump()})
+    except ValidationError as e:
+        lines = format_validation_error(e).splitlines()
+        raise ConfigError(f"{where}: invalid campaign:\n" + "\n".join(ln.replace("  ", "  bo.", 1) for ln in lines)) from e
+    except TypeError as e:
+        raise ConfigError(f"{where}: invalid campaign:\n  bo: {e}") from e
+
+
 def format_validation_error(e: ValidationError) -> str:
     """One line per error: ``  budget.n_init: Input should be greater than or equal to 2 (got 1)``."""
     lines = []

@@ -136,8 +136,21 @@ class LocalFarm:
         return "\n".join(f"--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted(self.workdir.glob("*.log")))
 
     def __exit__(self, *exc: object) -> None:
-        for p in self.procs:
-            stop_process(p)
+        import logging
+
+        # the workers are stopped on purpose: their "worker lost" warnings are expected
+        dlog = logging.getLogger("coordinator.dispatch")
+        level = dlog.level
+        dlog.setLevel(logging.ERROR)
+        try:
+            for p in self.procs:
+                stop_process(p)
+            t0 = time.monotonic()
+            disp = self.service.dispatcher if self.service is not None else None
+            while disp is not None and disp.workers() and time.monotonic() - t0 < 3.0:
+                time.sleep(0.02)
+        finally:
+            dlog.setLevel(level)
         if self.service is not None:
             self.service.close()
             self.service = None

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import TYPE_CHECKING, Any, Protocol
 
-from coordinator.campaign import Campaign, Condition, RunSpec, expand_runs, parse_campaign
+from coordinator.campaign import Campaign, Condition, RunSpec, check_bo, expand_runs, parse_campaign
 from coordinator.runmachine import (
     Ask,
     AskFailed,
@@ -643,7 +643,7 @@ class Coordinator:
 
         where = filename or "campaign"
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
-        self._check_bo(campaign, where)
+        check_bo(campaign, where)
         cid = f"{_slug(campaign.name)}-{secrets.token_hex(3)}"
         created = self.clock()
         self.store.put_campaign(
@@ -675,25 +675,6 @@ class Coordinator:
             self._execute(m, m.handle(Start(sources_done=known_done)))
         log.info("campaign %s (%s) queued: %d runs", cid, campaign.name, len(specs))
         return cs.campaign_id, len(specs)
-
-    def _check_bo(self, campaign: Campaign, where: str) -> None:
-        """Validate the campaign's ``bo`` overrides against the real BOConfig."""
-        try:
-            from coordinator.bo import BOConfig
-        except ImportError:
-            return
-        from pydantic import ValidationError
-
-        from coordinator.campaign import format_validation_error
-        from shared.errors import ConfigError
-
-        clash = sorted(set(campaign.bo) & {"n_init", "n_infill", "n_final"})
-        if clash:
-            raise ConfigError(f"{where}: invalid campaign:\n  bo.{clash[0]}: set the budget under `budget`, not `bo`")
-        try:
-            BOConfig(**{**campaign.bo, **campaign.budget.model_dump()})
-        except ValidationError as e:
-            raise ConfigError(f"{where}: invalid campaign:\n" + format_validation_error(e).replace("  ", "  bo.", 1)) from e
 
     def _add_campaign(self, cid: str, campaign: Campaign, created: float, specs: list[RunSpec]) -> _CampaignState:
         self._order += 1

@@ -68,7 +68,7 @@ def render_campaigns(campaigns: list[CampaignInfo]) -> RenderableType:
             c.name,
             c.state,
             str(c.priority),
-            datetime.fromtimestamp(c.created_at).strftime("%Y-%m-%d %H:%M:%S"),
+            datetime.fromtimestamp(c.created_at).strftime("%H:%M:%S"),
             f"{c.n_done}/{c.n_runs}",
             f"{c.evaluations}/{c.planned_evaluations}",
             ProgressBar(total=total, completed=min(c.evaluations, total), width=24),
@@ -77,27 +77,35 @@ def render_campaigns(campaigns: list[CampaignInfo]) -> RenderableType:
 
 
 def render_runs(c: CampaignInfo) -> RenderableType:
+    """One row per run; the reasons of waiting/aborted runs are listed under the table."""
+    from rich.console import Group
     from rich.progress_bar import ProgressBar
     from rich.table import Table
+    from rich.text import Text
 
     t = Table(title=f"runs of {c.campaign_id}")
-    for col in ("run", "object", "condition", "state", "phase", "iter", "in flight", "best", "final", "source", "progress"):
-        t.add_column(col)
+    for col in ("run", "object", "cond.", "state", "evals", "best", "final", "source", "progress"):
+        t.add_column(col, no_wrap=True)
+    notes = []
     for r in c.runs:
+        short = r.run_id.rsplit("/", 1)[-1]
+        state = r.phase if r.state in ("running", "asking", "ready") and r.phase else r.state
+        if r.message and r.state in ("waiting", "aborted"):
+            notes.append(f"{short}: {r.message}")
         t.add_row(
-            r.run_id.rsplit("/", 1)[-1],
+            short,
             r.object_name,
             r.condition,
-            r.state if not r.message or r.state not in ("waiting", "aborted") else f"{r.state}: {r.message}",
-            r.phase or "-",
-            f"{r.iteration}/{r.total}",
-            str(r.pending),
+            state,
+            f"{r.iteration}/{r.total}" + (f" +{r.pending}" if r.pending else ""),
             _fmt(r.best),
             _fmt(r.final_mean),
             r.source or "-",
-            ProgressBar(total=max(r.total, 1), completed=min(r.iteration, r.total), width=20),
+            ProgressBar(total=max(r.total, 1), completed=min(r.iteration, r.total), width=16),
         )
-    return t
+    if not notes:
+        return t
+    return Group(t, *(Text(n, style="dim") for n in sorted(set(notes))[:20]))
 
 
 def render_workers(workers: list[WorkerInfo], queued: int) -> RenderableType:
@@ -272,12 +280,20 @@ def register(app: typer.Typer) -> None:
         The file is checked locally first, then by the coordinator (which also knows the objects
         of its memory). Example: farm submit examples/elbow_transfer.yaml
         """
-        from coordinator.campaign import format_of, load_campaign
+        from coordinator.campaign import check_bo, expand_runs, format_of, load_campaign
         from shared.protocol_control import SubmitRequest
 
         campaign = load_campaign(file)
         if check:
-            typer.echo(f"{file}: valid campaign {campaign.name!r}")
+            from shared import catalogue
+
+            check_bo(campaign, str(file))
+            load_campaign(file, known_objects=catalogue.names(include_foreign=True))
+            n = len(expand_runs(campaign, "check"))
+            typer.echo(
+                f"{file}: valid campaign {campaign.name!r}: {n} runs of {campaign.budget.total} evaluations "
+                "(objects checked against the built-in catalogue; the coordinator also knows its memory's objects)"
+            )
             return
         reply = _request(connect, SubmitRequest(text=file.read_text(), format=format_of(file), filename=str(file)), timeout)
         if json_out:
@@ -470,6 +486,15 @@ def register(app: typer.Typer) -> None:
             seed=seed,
         )
         console = Console(stderr=json_out)
+        import importlib.util
+
+        if importlib.util.find_spec("coordinator.meta.similarity") is None:
+            text += f"source: {{{target}: {known}}}\n"
+            console.print(
+                "[yellow]note:[/] the similarity module is not installed: the similar object is pinned "
+                f"({target} -> {known}) instead of found by shape.",
+                highlight=False,
+            )
         console.print(
             f"[bold]farm demo[/]: optimise [cyan]{known}[/] (2 runs), then its sibling [cyan]{target}[/] without "
             f"(none) and with meta-learning (bounds), on {workers} local worker(s), evaluator {evaluator}.\n"
