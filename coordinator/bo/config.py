@@ -77,6 +77,18 @@ class BOConfig(BaseModel):
             raise ValueError(f"score_min {self.score_min} must be below score_max {self.score_max}")
         return self
 
+    @classmethod
+    def parse(cls, doc: dict[str, object]) -> BOConfig:
+        """Validate a config mapping (e.g. from a campaign file); raises :class:`ConfigError`."""
+        from pydantic import ValidationError
+
+        from shared.errors import ConfigError
+
+        try:
+            return cls.model_validate(doc)
+        except ValidationError as e:
+            raise ConfigError(f"invalid BO config: {e}") from e
+
     @property
     def n_search(self) -> int:
         """Search iterations (initial + infill); final repeats come after."""
