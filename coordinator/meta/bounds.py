@@ -322,6 +322,12 @@ def reduce_bounds_for_object(
         raise MetaLearningError(f"run bounds {list(space.names)} do not name the stored parameters")
     raw = np.array([[it.params[n] for n in space.names] for it in its])
     u = space.to_unit(raw)
+    bad = np.any((u < 0) | (u > 1), axis=1)
+    if np.any(bad):
+        first = its[int(np.argmax(bad))]
+        raise MetaLearningError(
+            f"{int(bad.sum())} search iterations of {object_name!r} lie outside the bounds its run "
+            f"used (first: run {first.run_id!r} iteration {first.iteration}); the runs table is wrong")
     scores = np.array([it.score for it in its])
     source_runs = sorted({it.run_id for it in its})
     return reduce_bounds(u, scores, space, rng=rng, source_object=object_name,
