@@ -125,7 +125,8 @@ class MemoryStore:
                     "it was left untouched: pass another path for the memory"
                 )
         elif read_only:
-            raise MemoryStoreError(f"memory file {path} does not exist; create it by opening it writable")
+            raise MemoryStoreError(
+                f"memory file {path} does not exist (check the path; a read-only open never creates one)")
         elif not path.parent.is_dir():
             raise MemoryStoreError(f"directory {path.parent} does not exist; create it first")
         try:

@@ -1,9 +1,138 @@
-"""CLI commands of the memory area."""
+"""CLI commands of the memory area: ``farm export`` and ``farm bounds``.
+
+Thin shells over :class:`memory.MemoryStore` and :mod:`coordinator.meta.bounds`; duckdb and
+numpy are imported inside the command functions.
+"""
 
 from __future__ import annotations
 
+from enum import Enum
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+from shared.errors import BofarmError
+
+DB_OPTION = typer.Option("--db", envvar="BOFARM_DB", help="The memory file (env BOFARM_DB).")
+
+
+class ExportFormat(str, Enum):
+    parquet = "parquet"
+    csv = "csv"
+
+
+def _fail(e: BofarmError) -> typer.Exit:
+    from rich.console import Console
+
+    Console(stderr=True, soft_wrap=True).print(f"[bold red]error:[/] {e}", highlight=False)
+    return typer.Exit(2)
+
+
+def _parse_limits(items: list[str]) -> dict[str, tuple[float, float]]:
+    from shared.errors import ConfigError
+
+    out: dict[str, tuple[float, float]] = {}
+    for item in items:
+        try:
+            name, rng = item.split("=", 1)
+            lo, hi = rng.split(":", 1)
+            out[name.strip()] = (float(lo), float(hi))
+        except ValueError as e:
+            raise ConfigError(f"--hard-limit {item!r}: write NAME=LO:HI, e.g. p1=-30:35") from e
+    return out
 
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the root app."""
+
+    @app.command("export")
+    def export(
+        relation: Annotated[str, typer.Argument(help="Table or view, e.g. final_scores, episodic.")],
+        out: Annotated[Path, typer.Option("--out", "-o", help="Output file.")],
+        fmt: Annotated[ExportFormat, typer.Option("--format", "-f", help="parquet or csv.")] = ExportFormat.parquet,
+        db: Annotated[Path, DB_OPTION] = Path("farm.duckdb"),
+        force: Annotated[bool, typer.Option("--force", help="Overwrite OUT if it exists.")] = False,
+    ) -> None:
+        """Export a table or view of the memory to Parquet or CSV (for pandas, R, ...)."""
+        from memory import MemoryStore
+
+        try:
+            with MemoryStore.open(db, read_only=True) as mem:
+                n = mem.export(relation, out, fmt.value, overwrite=force)
+        except BofarmError as e:
+            raise _fail(e) from None
+        typer.echo(f"wrote {n} rows of {relation} to {out} ({fmt.value})")
+
+    @app.command("bounds")
+    def bounds(
+        object_name: Annotated[str, typer.Argument(metavar="OBJECT", help="The source object.")],
+        db: Annotated[Path, DB_OPTION] = Path("farm.duckdb"),
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+        seed: Annotated[int, typer.Option(help="Seed of the DvdM Monte Carlo.")] = 0,
+        nrepl: Annotated[int, typer.Option(help="Monte-Carlo replicates of the DvdM test.")] = 2000,
+        keep: Annotated[float, typer.Option(help="Fraction of best iterations kept.")] = 0.35,
+        alpha_dvdm: Annotated[float, typer.Option(help="Level of the DvdM uniformity test.")] = 0.15,
+        alpha_wilcoxon: Annotated[float, typer.Option(help="Level of the Wilcoxon test.")] = 0.15,
+        runs: Annotated[list[str] | None, typer.Option("--run", help="Use only these runs (repeatable).")] = None,
+        hard_limit: Annotated[
+            list[str] | None,
+            typer.Option("--hard-limit", help="Bound extension: NAME=LO:HI hard limit (repeatable)."),
+        ] = None,
+        store: Annotated[bool, typer.Option("--store/--no-store", help="Save in procedural memory.")] = True,
+    ) -> None:
+        """Reduce the bounds from OBJECT's search iterations (Petit et al. 2020, Algorithm 1).
+
+        Prints the bounds the source runs used next to the reduced ones, changed bounds
+        highlighted, with every p-value; stores them with provenance unless --no-store.
+        """
+        import json
+
+        from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object
+        from memory import MemoryStore
+
+        try:
+            with MemoryStore.open(db, read_only=not store) as mem:
+                ext = None
+                if hard_limit:
+                    its = mem.search_iterations(object_name, runs=runs)
+                    from shared.space import DEFAULT_SPACE, SearchSpace
+
+                    base = SearchSpace.from_bounds(its[0].bounds) if its else DEFAULT_SPACE
+                    ext = BoundExtension(hard_limits=base.with_bounds(_parse_limits(hard_limit)))
+                result = reduce_bounds_for_object(
+                    mem, object_name, rng=seed, runs=runs, nrepl=nrepl, keep_fraction=keep,
+                    alpha_dvdm=alpha_dvdm, alpha_wilcoxon=alpha_wilcoxon, extension=ext)
+                bounds_id = mem.put_reduced_bounds(result.to_record()) if store else None
+        except BofarmError as e:
+            raise _fail(e) from None
+        if as_json:
+            typer.echo(json.dumps({
+                "object": object_name, "bounds_id": bounds_id,
+                "source_bounds": result.source_space.bounds(), "reduced_bounds": result.space.bounds(),
+                "changed": result.changed, "provenance": result.provenance(),
+            }, indent=2))
+            return
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"Reduced bounds of {object_name}  (N = {result.n_total}, n = {result.n_best}, "
+                            f"{len(result.source_runs)} runs, {result.method})")
+        for col in ("param", "default", "reduced", "p DvdM", "p Wilcox", "median", "decision"):
+            table.add_column(col, justify="left" if col in ("param", "decision") else "right",
+                             no_wrap=True)
+        for p in result.params:
+            lo = f"[bold yellow]{p.new[0]:.4g}[/]" if p.new[0] != p.old[0] else f"{p.new[0]:.4g}"
+            hi = f"[bold yellow]{p.new[1]:.4g}[/]" if p.new[1] != p.old[1] else f"{p.new[1]:.4g}"
+            table.add_row(
+                f"[bold]{p.name}*[/]" if p.changed else p.name, f"[{p.old[0]:.4g}, {p.old[1]:.4g}]",
+                f"[{lo}, {hi}]", f"{p.p_dvdm:.3f}",
+                "-" if p.p_wilcoxon is None else f"{p.p_wilcoxon:.2g}", f"{p.median:.2f}",
+                p.decision + (" +extended lo" if p.extended[0] else "") + (" +extended hi" if p.extended[1] else ""))
+        con = Console()
+        if not con.is_terminal and con.width < 100:  # piped output: do not wrap the bounds
+            con = Console(width=100)
+        con.print(table)
+        where = f"stored as bounds_id {bounds_id}" if store else "not stored (--no-store)"
+        con.print(f"changed: {', '.join(result.changed) or 'none'}; {where}; {result.code_version}",
+                  highlight=False)
