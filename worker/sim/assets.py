@@ -23,7 +23,7 @@ import numpy as np
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
@@ -156,6 +156,20 @@ def merge_pieces(pieces: list[np.ndarray], max_pieces: int) -> list[np.ndarray]:
     return pieces
 
 
+#: TinyRenderer's cost grows with each triangle's screen bounding box; long slivers (a tube's
+#: sides) cost far more than their area. Split edges longer than this (m) for the visual mesh.
+RENDER_MAX_EDGE_M = 0.012
+
+
+def _render_mesh(mesh):  # trimesh.Trimesh -> trimesh.Trimesh
+    """The visual (rendered) mesh: ``mesh`` with long edges subdivided (same surface)."""
+    import trimesh
+    from trimesh import remesh
+
+    v, f = remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=RENDER_MAX_EDGE_M, max_iter=8)
+    return trimesh.Trimesh(vertices=v, faces=f, process=False)
+
+
 def _write_hull_obj(points: np.ndarray, path: Path) -> None:
     import trimesh
 
@@ -185,10 +199,11 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
     base.parent.mkdir(parents=True, exist_ok=True)
     # build in a temporary sibling directory, then rename: concurrent workers never see half a cache
     tmp = Path(tempfile.mkdtemp(prefix=f".{sha[:12]}-", dir=base.parent))
-    mesh.export(tmp / "visual.obj", file_type="obj")
+    mesh.export(tmp / "mesh.obj", file_type="obj")
+    _render_mesh(mesh).export(tmp / "visual.obj", file_type="obj")
     with _stdout_to(tmp / "vhacd.log"):
         pybullet.vhacd(
-            str(tmp / "visual.obj"),
+            str(tmp / "mesh.obj"),
             str(tmp / "vhacd.obj"),
             str(tmp / "vhacd.log"),
             resolution=VHACD_RESOLUTION,

@@ -154,7 +154,10 @@ class BinWorld:
 
         c = self.client
         col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
-        vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba)) if visible else -1
+        if visible:
+            vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba))
+        else:  # no visual given, PyBullet would draw the collision box: draw a speck far below
+            vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[1e-4] * 3, visualFramePosition=[0, 0, -1.0])
         return c.createMultiBody(0, col, vis, basePosition=pos)
 
     def _build_bin(self) -> None:
