@@ -78,6 +78,61 @@ def show(
         console.print(f"[bold]{k:>12}[/]  {v}", highlight=False)
 
 
+@objects_app.command("similar")
+def similar(
+    name: Annotated[str, typer.Argument(help="The query object (catalogue or foreign).")],
+    k: Annotated[int, typer.Option("-k", help="How many nearest objects to list.")] = 3,
+    among: Annotated[str, typer.Option(help="Candidates: 'known' (known-role catalogue objects) or 'all' "
+                                            "(every other catalogue and foreign object).")] = "known",
+    descriptor: Annotated[str, typer.Option(help="auto, pointnet, pointnet+scale, geometric-fallback, "
+                                                 "geometric-fallback+scale.")] = "auto",
+    checkpoint: Annotated[str | None, typer.Option(help="PointNet checkpoint (else $BOFARM_POINTNET_CHECKPOINT, "
+                                                       "else ../shared/models/pointnet_modelnet40.t7).")] = None,
+    samplings: Annotated[int, typer.Option(help="Surface samplings averaged per feature.")] = 8,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """List the objects that look most like NAME, nearest first, with feature distances."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from coordinator.meta.similarity import SimilarityModel
+    from shared import catalogue as cat
+    from shared.errors import ConfigError
+    from shared.objects import ObjectRole
+
+    if among not in ("known", "all"):
+        raise ConfigError(f"--among must be 'known' or 'all', got {among!r}")
+    cat.get(name)  # unknown name -> UnknownObjectError before any feature work
+    specs = cat.catalogue(include_foreign=True)
+    if among == "known":
+        candidates = [n for n, s in specs.items() if s.role is ObjectRole.KNOWN and n != name]
+    else:
+        candidates = [n for n in specs if n != name]
+    model = SimilarityModel(descriptor=descriptor, checkpoint=checkpoint, n_samplings=samplings, seed=seed)
+    query = model.feature(cat.mesh_bytes(name))
+    known = {n: model.feature(cat.mesh_bytes(n)) for n in candidates}
+    result = model.nearest(query, known, k=k)
+    info = model.describe()
+    if as_json:
+        typer.echo(json.dumps({"query": name, "among": among, **info,
+                               "nearest": [{"name": n, "distance": d, "sibling": specs[name].sibling == n}
+                                           for n, d in result]}, indent=2))
+        return
+    console = Console()
+    label = info["descriptor"] + ("  [yellow](geometric fallback: no PointNet checkpoint)[/]" if info["fallback"] else "")
+    console.print(f"objects most similar to [bold]{name}[/] by {label}", highlight=False)
+    table = Table()
+    table.add_column("rank", justify="right")
+    table.add_column("name")
+    table.add_column("distance", justify="right")
+    table.add_column("family")
+    for i, (n, d) in enumerate(result, start=1):
+        table.add_row(str(i), n + (" (sibling)" if specs[name].sibling == n else ""), f"{d:.4f}", specs[n].family or "")
+    console.print(table)
+    console.print(f"model version: {info['model_version']}", highlight=False, soft_wrap=True)
+
+
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the root app."""
     app.add_typer(objects_app, name="objects")
