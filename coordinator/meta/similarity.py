@@ -368,3 +368,63 @@ def nearest(query: np.ndarray, known: Mapping[str, np.ndarray], k: int = 3) -> l
         out.append((name, float(np.linalg.norm(v - q))))
     out.sort(key=lambda t: (t[1], t[0]))
     return out[:k]
+
+
+# --- semantic memory -------------------------------------------------------------------------
+# memory (duckdb) is imported lazily: the similarity maths above needs neither.
+
+
+def memory_records(spec: Any, mesh_bytes: bytes, model: SimilarityModel, cloud_points: int = 1024) -> tuple[Any, Any]:
+    """The semantic-memory rows of an object: (``memory.ObjectRecord``, ``memory.FeatureRecord``).
+
+    spec: its :class:`shared.objects.ObjectSpec`; mesh_bytes: its mesh (sha256 must match);
+    the record carries the axis-aligned extents (m), one seeded normalised point cloud
+    (``cloud_points`` × 3, unit sphere) and the feature with its descriptor and model version.
+    Everything is computed before anything is written, so a failure writes nothing.
+    """
+    from memory.records import FeatureRecord, ObjectRecord
+
+    mesh = as_mesh(mesh_bytes)
+    feature = model.feature(mesh)
+    cloud = normalise(sample_clouds(mesh, cloud_points, 1, model.seed)[0])
+    obj = ObjectRecord(
+        spec=spec,
+        extents=tuple(float(e) for e in mesh.extents),
+        point_cloud=[tuple(float(x) for x in p) for p in np.round(cloud, 6)],
+    )
+    feat = FeatureRecord(
+        object_name=spec.name,
+        descriptor=model.descriptor,
+        model_version=model.model_version,
+        feature=[float(x) for x in feature],
+    )
+    return obj, feat
+
+
+def store_object(store: Any, spec: Any, mesh_bytes: bytes, model: SimilarityModel, replace: bool = False) -> Any:
+    """Put an object, its mesh (as an asset) and its feature into a ``memory.MemoryStore``.
+
+    Refuses (:class:`shared.errors.ConfigError`) to overwrite an object already in the memory
+    unless ``replace``. Returns the stored ``FeatureRecord``.
+    """
+    from shared.errors import ConfigError, UnknownObjectError
+
+    try:
+        store.get_object(spec.name)
+        exists = True
+    except UnknownObjectError:
+        exists = False
+    if exists and not replace:
+        raise ConfigError(f"object {spec.name!r} is already in the memory {store.path}; pass --replace to overwrite it")
+    obj, feat = memory_records(spec, mesh_bytes, model)
+    store.put_object(obj, mesh_bytes=mesh_bytes)
+    store.put_feature(feat)
+    return feat
+
+
+def memory_features(store: Any, model: SimilarityModel) -> dict[str, np.ndarray]:
+    """Stored features of ``model``'s exact descriptor and model version, by object name."""
+    return {
+        r.object_name: np.asarray(r.feature, dtype=np.float64)
+        for r in store.get_features(model.descriptor, model.model_version)
+    }
