@@ -42,7 +42,7 @@ FINGER_LEN = 0.08
 PALM_HALF = (0.07, 0.02, 0.01)
 MAX_HALF_OPENING = 0.052
 FINGER_FRICTION = 1.0
-GEAR_RATIO = -1.0
+SQUEEZE_MM = 4.0  # after contact, the fingers' common target lies this far inside the object
 PARK = (0.0, 1.5, 1.0)  # where the gripper waits, far outside the camera view
 #: motion profile
 DESCENT_SPEED = 0.25  # m/s
@@ -217,9 +217,6 @@ class BinWorld:
                              frictionAnchor=1, jointLowerLimit=0.0, jointUpperLimit=MAX_HALF_OPENING,
                              jointLimitForce=200)
             c.setJointMotorControl2(self.gripper, j, pybullet.VELOCITY_CONTROL, targetVelocity=0, force=0)
-        # a real parallel jaw's fingers are mechanically coupled: keep q0 == q1
-        gear = c.createConstraint(self.gripper, 0, self.gripper, 1, pybullet.JOINT_GEAR, [1, 0, 0], [0, 0, 0], [0, 0, 0])
-        c.changeConstraint(gear, gearRatio=GEAR_RATIO, erp=0.2, maxForce=500)
         self.grip_cid = c.createConstraint(
             self.gripper, -1, -1, -1, pybullet.JOINT_FIXED, [0, 0, 0], [0, 0, 0], list(PARK)
         )
@@ -449,11 +446,22 @@ class BinWorld:
         self._teleport([x, y, z_top], orn)
         guard = self._move([x, y, z_top], [x, y, z_goal], orn, (z_top - z_goal) / DESCENT_SPEED, guard=True)
         base, _ = c.getBasePositionAndOrientation(self.gripper)
-        # close: velocity-controlled fingers, force-limited to the grip force
+        # close: both fingers at the closing speed, force-limited to the grip force, until both
+        # touch the same object; then both hold a common target just inside it (a parallel jaw's
+        # fingers move together), still limited to the grip force: they squeeze with force_n
+        # and slide when the load on the friction exceeds it.
         for j in (0, 1):
             c.setJointMotorControl2(self.gripper, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED,
                                     force=force_n)
-        self.step(int(CLOSE_TIME / self.settings.dt))
+        for _ in range(int(CLOSE_TIME / self.settings.dt)):
+            self.step()
+            if self._held_bodies():
+                self.step(2)
+                break
+        q = 0.5 * (c.getJointState(self.gripper, 0)[0] + c.getJointState(self.gripper, 1)[0])
+        for j in (0, 1):
+            c.setJointMotorControl2(self.gripper, j, pybullet.POSITION_CONTROL, targetPosition=q - SQUEEZE_MM / 1000,
+                                    force=force_n)
         held0 = self._held_bodies()
         pre_z = {b: c.getBasePositionAndOrientation(b)[0][2] for b in self.bodies}
         lifted = [base[0], base[1], base[2] + LIFT_HEIGHT]
