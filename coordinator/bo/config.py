@@ -51,6 +51,11 @@ class BOConfig(BaseModel):
     n_final: int = Field(5, ge=1, description="repeated evaluations of the chosen point")
     beta: float = Field(0.65, gt=0.0, lt=1.0, description="EQI quantile level")
     eqi_variant: Literal["picheny", "mlrmbo"] = "picheny"
+    eqi_sd: Literal["latent", "noisy"] = Field(
+        "latent",
+        description="sd fed to EQI and q_min: 'latent' (Picheny 2013's kriging sd s_n) or 'noisy' "
+        "(the sd of a noisy observation, as mlrMBO passes DiceKriging's predicted se)",
+    )
     kernel: Kernel = "matern32"
     failure_policy: FailurePolicy = "repropose"
     max_failures: int = Field(10, ge=0, description="abort the run after more failures than this")

@@ -192,10 +192,13 @@ class MaternProductGP:
         upper_theta = 2.0 * ranges
         lo = np.concatenate([np.full(d, math.log(THETA_MIN)), [0.0]])
         hi = np.concatenate([np.log(upper_theta), [ALPHA_MAX]])
-        # random starts: θ log-uniform in [range/20, 2·range], α uniform in [0.3, 0.99]
+        # random starts: θ_j uniform in [0.2, 2]·range_j, α uniform in [0.3, 0.99]. Not near
+        # θ's lower bound: in a product kernel one tiny θ_j decorrelates every pair of points
+        # ("all noise"), a flat likelihood plateau L-BFGS-B does not leave; it can still go
+        # there from a smooth start when the data want it.
         S = max(1, int(self.n_starts))
         starts = np.empty((S, d + 1))
-        starts[:, :d] = np.log(ranges) + rng.uniform(math.log(0.05), math.log(2.0), size=(S, d))
+        starts[:, :d] = np.log(ranges * rng.uniform(0.2, 2.0, size=(S, d)))
         starts[:, d] = rng.uniform(0.3, 0.99, size=S)
         if self.extra_starts is not None:
             ex = np.asarray(self.extra_starts, dtype=float).reshape(-1, d + 1)

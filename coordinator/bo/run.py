@@ -280,7 +280,15 @@ class BORun:
         U, y, _ = self._training_data()
         gp = self._fit(U, y)
         tau2 = float(gp.nugget_)
-        mu_obs, s_obs = gp.predict(U)
+        latent = self.config.eqi_sd == "latent"
+
+        def posterior(model: Any, Xc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            mu, s = model.predict(Xc)  # sd of a noisy observation
+            if latent:  # sd of the latent process (Picheny 2013's s_n)
+                s = np.sqrt(np.maximum(s * s - tau2, 0.0))
+            return mu, s
+
+        mu_obs, s_obs = posterior(gp, U)
         q_min = quantile_min(mu_obs, s_obs, self.config.beta)
         i_best = int(np.argmin(y))  # best observed point: first CMA-ES start
         x_best = U[i_best]
@@ -295,7 +303,7 @@ class BORun:
                 model = gp.condition(np.vstack([U, BU]), np.concatenate([y, by]))
 
             def crit(Xc: np.ndarray, model: Any = model) -> np.ndarray:
-                mu, s = model.predict(Xc)
+                mu, s = posterior(model, Xc)
                 return log_eqi(mu, s, q_min, tau2, self.config.beta, self.config.eqi_variant)
 
             res = maximise(crit, x_best, self._rng, self._cma_settings())

@@ -68,8 +68,8 @@ def test_batch_ask_uses_kriging_believer() -> None:
     first = run.ask(10)
     assert [p.iteration for p in first] == [0, 1, 2, 3]  # never crosses into infill unasked
     assert run.ask() == []  # wait for tells
-    for p in first:
-        run.tell(p.iteration, score_of(SPACE3, p.params, p.iteration))
+    for p in first:  # noise-free scores: the fitted nugget is ~0, a fantasised point is "known"
+        run.tell(p.iteration, 100.0 * true_p(SPACE3, p.params))
     assert run.phase is Phase.INFILL
     batch = run.ask(3)
     assert [p.iteration for p in batch] == [4, 5, 6]

@@ -1,0 +1,190 @@
+"""Quality of the BO engine on noisy 9-D problems, side by side with baselines.
+
+Three problem families in the default 9-D space (DEFAULT_SPACE bounds; each function is defined
+on the unit cube of that space and randomised per seed):
+
+- ``bump``: one Gaussian bump over 3 relevant parameters (the other 6 are irrelevant);
+- ``multimodal``: 5 bumps of heights 1.0 .. 0.6 over 5 relevant parameters (4 irrelevant) — the
+  best one is narrow, the others wider;
+- ``corner``: the optimum near a corner of the box (each of 6 relevant coordinates at 0.03 or
+  0.97), an anisotropic bump, plus a weak slope in the other 3.
+
+Observation: ``score = 100·Binomial(15, p(x))/15`` (maximised). Reported: the *true* score
+``100·p(x)`` of the point each method returns. Budget: 30 search evaluations; BO then spends its 5
+final evaluations on its chosen point (they do not change the point), baselines return their best
+observed point (random search, Optuna TPE and GP samplers, 30 trials each).
+
+Methods: ``bo`` (defaults: Picheny EQI on the latent sd, our Matérn-3/2 product GP),
+``bo_mlrmbo_eqi`` (mlrMBO's τ-for-τ² formula only), ``bo_noisy_sd`` (EQI fed the sd of a noisy
+observation), ``bo_mlrmbo`` (both, as mlrMBO does), ``bo_sklearn`` (sklearn ARD Matérn kernel),
+``random``, ``tpe``, ``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
+reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from coordinator.bo import BOConfig, BORun  # noqa: E402
+from shared.space import DEFAULT_SPACE  # noqa: E402
+
+SPACE = DEFAULT_SPACE
+D = SPACE.dim
+BUDGET = 30
+N_FINAL = 5
+
+Problem = Callable[[np.ndarray], float]  # unit-cube point (d,) -> success probability
+
+
+def make_problem(family: str, seed: int) -> Problem:
+    """A randomised problem of ``family``; ``p(u)`` in [0.05, 0.95]."""
+    rng = np.random.default_rng(10_000 + seed)
+    if family == "bump":
+        rel = rng.choice(D, size=3, replace=False)
+        c = rng.uniform(0.2, 0.8, size=3)
+        w = 0.18
+
+        def p(u: np.ndarray) -> float:
+            return float(0.05 + 0.9 * np.exp(-0.5 * np.sum(((u[rel] - c) / w) ** 2)))
+
+        return p
+    if family == "multimodal":
+        rel = rng.choice(D, size=5, replace=False)
+        centres = rng.uniform(0.1, 0.9, size=(5, 5))
+        heights = np.array([1.0, 0.85, 0.75, 0.7, 0.6])
+        widths = np.array([0.15, 0.3, 0.3, 0.35, 0.4])
+
+        def p(u: np.ndarray) -> float:
+            z = np.sum((u[rel][None, :] - centres) ** 2, axis=1) / (2 * widths**2)
+            return float(0.05 + 0.9 * np.max(heights * np.exp(-z)))
+
+        return p
+    if family == "corner":
+        rel = rng.choice(D, size=6, replace=False)
+        others = np.setdiff1d(np.arange(D), rel)
+        c = np.where(rng.random(6) < 0.5, 0.03, 0.97)
+        a = rng.uniform(2.0, 6.0, size=6)
+        slope = rng.uniform(-0.5, 0.5, size=others.size)
+
+        def p(u: np.ndarray) -> float:
+            core = np.exp(-np.sum(a * (u[rel] - c) ** 2))
+            tilt = 1.0 + 0.05 * float(np.sum(slope * (u[others] - 0.5)))
+            return float(np.clip(0.05 + 0.9 * core * tilt, 0.0, 1.0))
+
+        return p
+    raise ValueError(f"unknown family {family!r}")
+
+
+def observe(p: Problem, x_raw: np.ndarray, rng: np.random.Generator) -> float:
+    return 100.0 * rng.binomial(15, p(SPACE.to_unit(x_raw))) / 15.0
+
+
+def true_score(p: Problem, params: dict[str, float]) -> float:
+    return 100.0 * p(SPACE.to_unit(np.array([params[n] for n in SPACE.names])))
+
+
+# -- methods: each returns the point it recommends -------------------------------------------
+def run_bo(p: Problem, seed: int, **cfg: object) -> dict[str, float]:
+    run = BORun(SPACE, BOConfig(n_init=10, n_infill=BUDGET - 10, n_final=N_FINAL, **cfg), seed=seed)
+    noise = np.random.default_rng(seed + 777)
+    while not run.done:
+        for prop in run.ask():
+            x = np.array([prop.params[n] for n in SPACE.names])
+            run.tell(prop.iteration, observe(p, x, noise))
+    return run.result.best_params
+
+
+def run_random(p: Problem, seed: int) -> dict[str, float]:
+    rng = np.random.default_rng(seed)
+    noise = np.random.default_rng(seed + 777)
+    X = SPACE.from_unit(rng.random((BUDGET, D)))
+    scores = [observe(p, x, noise) for x in X]
+    return dict(zip(SPACE.names, X[int(np.argmax(scores))]))
+
+
+def run_optuna(p: Problem, seed: int, sampler_name: str) -> dict[str, float]:
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    sampler = (
+        optuna.samplers.TPESampler(seed=seed)
+        if sampler_name == "tpe"
+        else optuna.samplers.GPSampler(seed=seed)
+    )
+    noise = np.random.default_rng(seed + 777)
+    study = optuna.create_study(direction="maximize", sampler=sampler)
+
+    def objective(trial: optuna.Trial) -> float:
+        x = np.array([trial.suggest_float(q.name, q.lo, q.hi) for q in SPACE.parameters])
+        return observe(p, x, noise)
+
+    study.optimize(objective, n_trials=BUDGET)
+    return {k: float(v) for k, v in study.best_params.items()}
+
+
+METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
+    "bo": lambda p, s: run_bo(p, s),
+    "bo_mlrmbo_eqi": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo"),
+    "bo_noisy_sd": lambda p, s: run_bo(p, s, eqi_sd="noisy"),
+    "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy"),
+    "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern"),
+    "random": run_random,
+    "tpe": lambda p, s: run_optuna(p, s, "tpe"),
+    "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),
+}
+FAMILIES = ["bump", "multimodal", "corner"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="2 seeds, to check the script")
+    ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
+    ap.add_argument("--families", nargs="+", default=FAMILIES, choices=FAMILIES)
+    ap.add_argument("--json", type=Path, default=None, help="write every run's true score here")
+    args = ap.parse_args()
+    seeds = list(range(2 if args.quick else args.seeds))
+    try:
+        import optuna  # noqa: F401
+    except ImportError:
+        skipped = [m for m in args.methods if m in ("tpe", "optuna_gp")]
+        if skipped:
+            print(f"optuna not installed: skipping {skipped}")
+        args.methods = [m for m in args.methods if m not in skipped]
+    results: dict[str, dict[str, list[float]]] = {f: {m: [] for m in args.methods} for f in args.families}
+    cpu: dict[str, float] = {m: 0.0 for m in args.methods}
+    for fam in args.families:
+        for s in seeds:
+            prob = make_problem(fam, s)
+            for m in args.methods:
+                t0 = time.process_time()
+                best = METHODS[m](prob, s)
+                cpu[m] += time.process_time() - t0
+                results[fam][m].append(true_score(prob, best))
+            print(f"  {fam} seed {s}: " + ", ".join(f"{m}={results[fam][m][-1]:.1f}" for m in args.methods), flush=True)
+    print(f"\nTrue score (100·p) of the returned point; {len(seeds)} seeds, budget {BUDGET} (+{N_FINAL} final for BO)")
+    header = f"{'family':<11} {'method':<18} {'mean':>6} {'median':>7} {'worst':>6}"
+    print(header)
+    for fam in args.families + ["all"]:
+        for m in args.methods:
+            v = np.array(
+                sum((results[f][m] for f in args.families), []) if fam == "all" else results[fam][m]
+            )
+            print(f"{fam:<11} {m:<18} {v.mean():>6.1f} {np.median(v):>7.1f} {v.min():>6.1f}")
+    n_runs = len(seeds) * len(args.families)
+    print("\nCPU s per run: " + ", ".join(f"{m}={cpu[m] / n_runs:.1f}" for m in args.methods))
+    if args.json:
+        args.json.write_text(json.dumps({"seeds": seeds, "results": results, "cpu_s": cpu}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
