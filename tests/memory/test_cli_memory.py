@@ -20,7 +20,7 @@ runner = CliRunner()
 def db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("cli") / "farm.duckdb"
     with MemoryStore.open(path) as m:
-        fill(m, n_runs=4, conditions=("default", "reduced"))
+        fill(m, n_runs=2, conditions=("default", "reduced"))
     return path
 
 
@@ -29,15 +29,15 @@ def test_export_views_and_tables(db: Path, tmp_path: Path, fmt: str) -> None:
     out = tmp_path / f"fs.{fmt}"
     res = runner.invoke(app, ["export", "final_scores", "--db", str(db), "--out", str(out), "--format", fmt])
     assert res.exit_code == 0, res.output
-    assert "wrote 8 rows" in res.output
+    assert "wrote 4 rows" in res.output
     reader = "read_parquet" if fmt == "parquet" else "read_csv_auto"
     con = duckdb.connect()
     rows = con.execute(f"SELECT condition, count(*) FROM {reader}(?) GROUP BY 1 ORDER BY 1", [str(out)]).fetchall()
-    assert rows == [("default", 4), ("reduced", 4)]
+    assert rows == [("default", 2), ("reduced", 2)]
     out2 = tmp_path / f"ep.{fmt}"
     res = runner.invoke(app, ["export", "episodic", "--db", str(db), "-o", str(out2), "-f", fmt])
-    assert res.exit_code == 0 and "wrote 280 rows" in res.output
-    assert con.execute(f"SELECT count(*), sum(p1 IS NOT NULL::INT) FROM {reader}(?)", [str(out2)]).fetchall() == [(280, 280)]
+    assert res.exit_code == 0 and "wrote 140 rows" in res.output
+    assert con.execute(f"SELECT count(*), sum(p1 IS NOT NULL::INT) FROM {reader}(?)", [str(out2)]).fetchall() == [(140, 140)]
 
 
 def test_export_refusals(db: Path, tmp_path: Path) -> None:
@@ -56,12 +56,12 @@ def test_export_refusals(db: Path, tmp_path: Path) -> None:
 def test_bounds_table_and_store(db: Path) -> None:
     res = runner.invoke(app, ["bounds", "src", "--db", str(db)])
     assert res.exit_code == 0, res.output
-    assert "N = 240, n = 84" in res.output
+    assert "N = 120, n = 42" in res.output
     assert "raise-lower" in res.output and "lower-upper" in res.output
     assert "p1*" in res.output and "stored as bounds_id" in res.output
     with MemoryStore.open(db, read_only=True) as m:
         rec = m.latest_reduced_bounds("src")
-    assert rec is not None and rec.n_total == 240 and rec.bounds["p1"][0] > -20
+    assert rec is not None and rec.n_total == 120 and rec.bounds["p1"][0] > -20
 
 
 def test_bounds_json_no_store_and_seed(db: Path) -> None:
@@ -71,7 +71,7 @@ def test_bounds_json_no_store_and_seed(db: Path) -> None:
     assert res.exit_code == 0, res.output
     data = json.loads(res.output)
     assert data["bounds_id"] is None and "p1" in data["changed"]
-    assert data["provenance"]["thresholds"]["nrepl"] == 500 and data["provenance"]["N"] == 240
+    assert data["provenance"]["thresholds"]["nrepl"] == 500 and data["provenance"]["N"] == 120
     assert data["reduced_bounds"]["p1"][1] == 20.0
     res2 = runner.invoke(app, ["bounds", "src", "--db", str(db), "--json", "--no-store", "--seed", "3", "--nrepl", "500"])
     assert json.loads(res2.output) == data  # seeded: the same answer

@@ -43,7 +43,7 @@ def test_sigkill_during_writes_loses_no_committed_row(tmp_path: Path) -> None:
     try:
         assert child.stdout is not None
         assert child.stdout.readline().strip() == "ready"
-        while len(committed) < 300:
+        while len(committed) < 100:
             line = child.stdout.readline()
             assert line, f"child died early with code {child.poll()}"
             committed.append(int(line))

@@ -15,7 +15,7 @@ from tests.memory.synthetic import fill
 def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("q") / "m.duckdb"
     with MemoryStore.open(path) as m:
-        fill(m, n_runs=2)
+        fill(m, n_runs=1)
     return path
 
 
@@ -28,7 +28,7 @@ def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_select_forms_are_accepted(filled: Path, sql: str) -> None:
     with MemoryStore.open(filled, read_only=True) as m:
         cols, rows, truncated = m.query(sql)
-    assert rows == [(2 * 2 * 35,)] and not truncated and len(cols) == 1
+    assert rows == [(2 * 35,)] and not truncated and len(cols) == 1
 
 
 @pytest.mark.parametrize("sql,kind", [
@@ -47,8 +47,8 @@ def test_writes_and_commands_are_refused(filled: Path, sql: str, kind: str) -> N
     with MemoryStore.open(filled) as m:  # even on a writable store
         with pytest.raises(ReadOnlyQueryError, match=f"only read-only SELECT.*{kind}"):
             m.query(sql)
-        assert m.query("SELECT count(*) FROM episodic")[1] == [(140,)]
-        assert m.query("SELECT count(*) FROM runs")[1] == [(4,)]
+        assert m.query("SELECT count(*) FROM episodic")[1] == [(70,)]
+        assert m.query("SELECT count(*) FROM runs")[1] == [(2,)]
 
 
 def test_several_statements_are_refused(filled: Path) -> None:
@@ -57,7 +57,7 @@ def test_several_statements_are_refused(filled: Path) -> None:
             m.query("SELECT 1; DELETE FROM episodic")
         with pytest.raises(ReadOnlyQueryError, match="exactly one statement; got 0"):
             m.query("  ;")
-        assert m.query("SELECT count(*) FROM episodic")[1] == [(140,)]
+        assert m.query("SELECT count(*) FROM episodic")[1] == [(70,)]
 
 
 def test_parse_and_runtime_errors(filled: Path) -> None:

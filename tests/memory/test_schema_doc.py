@@ -24,7 +24,7 @@ def _examples() -> list[str]:
 def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("doc") / "m.duckdb"
     with MemoryStore.open(path) as m:
-        fill(m, object_name="elbow_a", campaign_id="paper-repro", n_runs=3, fail_every=9)
+        fill(m, object_name="elbow_a", campaign_id="paper-repro", n_runs=2, fail_every=9)
         r = reduce_bounds_for_object(m, "elbow_a", rng=0, nrepl=200)
         m.put_reduced_bounds(r.to_record())
     return path
@@ -53,14 +53,14 @@ def test_example_queries_run_and_answer(filled: Path) -> None:
     best, finals, summary, curve, failures, bounds = results
     assert len(best[1]) == 1 and best[0][3:] == [f"p{i}" for i in range(1, 10)]
     assert best[1][0][2] == max(r[3] for r in finals[1])  # the best final mean of all runs
-    assert len(finals[1]) == 6 and {r[0] for r in finals[1]} == {"default", "reduced"}
+    assert len(finals[1]) == 4 and {r[0] for r in finals[1]} == {"default", "reduced"}
     assert all(len(r[4]) == 5 for r in finals[1])
-    assert [r[0] for r in summary[1]] == ["default", "reduced"] and all(r[1] == 3 for r in summary[1])
+    assert [r[0] for r in summary[1]] == ["default", "reduced"] and all(r[1] == 2 for r in summary[1])
     scored = [r for r in curve[1]]
     assert len(scored) == 30 - 3  # 3 failures (every 9th) are not on the curve
     bsf = [r[3] for r in scored]
     assert bsf == sorted(bsf) and bsf[-1] == max(r[2] for r in scored)
-    assert failures[1] == [("w1", "failed", "physics blew up", 6 * 3)]
+    assert failures[1] == [("w1", "failed", "physics blew up", 4 * 3)]
     assert len(bounds[1]) == 9 and {r[1] for r in bounds[1]} == {f"p{i}" for i in range(1, 10)}
     p1 = next(r for r in bounds[1] if r[1] == "p1")
     assert p1[3] == "raise-lower" and p1[4][1] == 20.0

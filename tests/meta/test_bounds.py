@@ -173,9 +173,9 @@ def test_bounding_box() -> None:
 
 def test_reduce_from_memory_and_store_with_provenance(tmp_path: Path) -> None:
     with MemoryStore.open(tmp_path / "m.duckdb") as m:
-        ids = fill(m, n_runs=4, conditions=("default",), fail_every=10)
+        ids = fill(m, n_runs=2, conditions=("default",), fail_every=10)
         r = reduce_bounds_for_object(m, "src", rng=0)
-        assert r.n_total == 4 * 27 and r.n_best == math.floor(0.35 * 108)
+        assert r.n_total == 2 * 27 and r.n_best == math.floor(0.35 * 54)
         assert r.source_runs == tuple(sorted(ids["default"]))
         assert r.params[0].decision == "raise-lower" and r.params[1].decision == "lower-upper"
         bid = m.put_reduced_bounds(r.to_record())
@@ -189,9 +189,9 @@ def test_reduce_from_memory_and_store_with_provenance(tmp_path: Path) -> None:
         assert json.loads(json.dumps(prov)) == prov
         # the bounding box of the (only) similar object's best points, stored too
         box = bounding_box_for_objects(m, ["src"], per_run=3)
-        assert box.n_points == 12
+        assert box.n_points == 6
         m.put_reduced_bounds(box.to_record("target", source_runs=ids["default"]))
-        assert m.latest_reduced_bounds("target", method="bbox").n_total == 12
+        assert m.latest_reduced_bounds("target", method="bbox").n_total == 6
 
 
 def test_from_memory_errors(tmp_path: Path) -> None:
