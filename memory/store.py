@@ -61,6 +61,26 @@ log = logging.getLogger(__name__)
 _DUCKDB_MAGIC = b"DUCK"
 #: the most rows :meth:`MemoryStore.query` returns in one call
 MAX_QUERY_ROWS = 1_000_000
+#: table functions a read-only query may call (generators and metadata; no file or network access)
+QUERY_TABLE_FUNCTIONS = frozenset({
+    "range", "generate_series", "unnest", "json_each", "json_tree", "duckdb_tables",
+    "duckdb_views", "duckdb_columns", "duckdb_constraints", "duckdb_indexes", "duckdb_schemas",
+    "duckdb_types", "duckdb_functions",
+})
+#: schemas a read-only query may name besides the memory's own ``main``
+QUERY_SCHEMAS = frozenset({"", "main", "information_schema", "pg_catalog"})
+
+
+def _walk(node: Any) -> Iterator[dict[str, Any]]:
+    """Every JSON object in a ``json_serialize_sql`` tree."""
+    stack = [node]
+    while stack:
+        n = stack.pop()
+        if isinstance(n, dict):
+            yield n
+            stack.extend(n.values())
+        elif isinstance(n, list):
+            stack.extend(n)
 
 _EPISODIC_COLS = (
     "campaign_id", "run_id", "object_name", "condition", "phase", "iteration", "attempt_id",
@@ -640,6 +660,7 @@ class MemoryStore:
                 f"only read-only SELECT queries are allowed; this is a {st.type.name} statement")
         with self._lock:
             self._check_open()
+            self._check_sources(st.query)
             try:
                 rel = self._conn.sql(st.query)
                 cols = list(rel.columns)
@@ -648,6 +669,47 @@ class MemoryStore:
                 raise ReadOnlyQueryError(f"the query failed: {e}") from e
         truncated = len(rows) > limit
         return cols, rows[:limit], truncated
+
+    def _check_sources(self, sql: str) -> None:
+        """Refuse a SELECT that reads anything but the memory's tables/views, CTEs, generators
+        and metadata: no ``read_csv``/``read_text``/``glob``, no ``FROM 'file.parquet'`` or URL
+        (DuckDB replacement scans), no other attached catalog. Decided on DuckDB's parse tree."""
+        try:
+            raw = self._conn.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0]
+            tree = json.loads(raw)
+        except (duckdb.Error, ValueError) as e:
+            raise ReadOnlyQueryError(f"the query could not be analysed: {e}") from e
+        if tree.get("error"):
+            raise ReadOnlyQueryError(f"the query could not be analysed: {tree.get('error_message', tree)}")
+        nodes = list(_walk(tree["statements"]))
+        ctes = {str(e["key"]).lower() for n in nodes if isinstance(n.get("cte_map"), dict)
+                for e in n["cte_map"].get("map", []) if isinstance(e, dict) and "key" in e}
+        known = {k.lower() for k in self.relations()} | ctes
+        for n in nodes:
+            kind = n.get("type")
+            if kind == "TABLE_FUNCTION":
+                name = str((n.get("function") or {}).get("function_name", "?")).lower()
+                if name not in QUERY_TABLE_FUNCTIONS:
+                    raise ReadOnlyQueryError(
+                        f"table function {name}() is not allowed in a memory query (only "
+                        f"{', '.join(sorted(QUERY_TABLE_FUNCTIONS))}); query the memory's tables and views")
+            elif kind == "BASE_TABLE":
+                name = str(n.get("table_name", ""))
+                schema = str(n.get("schema_name", "")).lower()
+                catalog = str(n.get("catalog_name", "")).lower()
+                if catalog not in ("", self._catalog) or schema not in QUERY_SCHEMAS:
+                    raise ReadOnlyQueryError(
+                        f"{catalog + '.' if catalog else ''}{schema}.{name} is outside the memory; "
+                        "query its own tables and views")
+                if schema in ("", "main") and name.lower() not in known:
+                    raise ReadOnlyQueryError(
+                        f"no table or view {name!r} in the memory (files and URLs cannot be read by "
+                        f"a memory query); known: {sorted(self.relations())}")
+
+    @property
+    def _catalog(self) -> str:
+        rows = self._conn.execute("SELECT current_database()").fetchall()
+        return str(rows[0][0]).lower()
 
     def relations(self) -> dict[str, Literal["table", "view"]]:
         """Every table and view of the memory (what :meth:`export` accepts)."""

@@ -79,3 +79,33 @@ def test_results_are_bounded(filled: Path) -> None:
         for bad in (0, -1, 10**9, 1.5):
             with pytest.raises(ReadOnlyQueryError, match="limit"):
                 m.query("SELECT 1", limit=bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("sql,match", [
+    ("SELECT * FROM read_text('/etc/hostname')", "read_text"),
+    ("SELECT * FROM read_csv('/etc/passwd')", "read_csv"),
+    ("SELECT * FROM glob('/*')", "glob"),
+    ("FROM '/etc/hostname'", "files and URLs"),
+    ("SELECT count(*) FROM episodic WHERE run_id IN (SELECT * FROM read_text('/etc/hostname'))", "read_text"),
+    ("SELECT * FROM (SELECT * FROM 'data.parquet') t", "files and URLs"),
+    ("SELECT * FROM other.main.episodic", "outside the memory"),
+])
+def test_queries_cannot_read_files_or_other_catalogs(filled: Path, sql: str, match: str) -> None:
+    with MemoryStore.open(filled, read_only=True) as m:
+        with pytest.raises(ReadOnlyQueryError, match=match):
+            m.query(sql)
+
+
+@pytest.mark.parametrize("sql", [
+    "SELECT e.run_id, r.status FROM episodic e JOIN runs r USING (run_id) LIMIT 1",
+    "WITH best AS (SELECT * FROM learning_curve) SELECT count(*) FROM best",
+    "SELECT count(*) FROM information_schema.columns WHERE table_name = 'episodic'",
+    "SELECT count(*) FROM duckdb_tables()",
+    "SELECT * FROM range(3)",
+    "SELECT x FROM unnest([1, 2]) AS t(x)",
+    "SELECT count(*) FROM main.EPISODIC",
+])
+def test_ordinary_queries_pass_the_source_check(filled: Path, sql: str) -> None:
+    with MemoryStore.open(filled, read_only=True) as m:
+        cols, rows, _ = m.query(sql)
+    assert cols and rows
