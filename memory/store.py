@@ -202,7 +202,7 @@ class MemoryStore:
         if pending and self.read_only:
             raise SchemaVersionError(
                 f"{self.path} has schema version {version}; this bofarm needs {CURRENT_VERSION}. "
-                "Open it writable once (e.g. `farm export` without --read-only) to migrate it"
+                "Open it writable once to migrate it (MemoryStore.open(path), or start the coordinator on it)"
             )
         for m in pending:
             with self._tx(f"migrating {self.path} to schema version {m.version}"):

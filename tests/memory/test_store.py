@@ -154,6 +154,11 @@ def test_objects_assets_features(store: MemoryStore) -> None:
         store.put_feature(f.model_copy(update={"object_name": "cup"}))
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()  # idempotent
+    heavier = ObjectRecord(spec=spec.model_copy(update={"mass_kg": 0.9}), mesh_path="/meshes/mug.obj")
+    store.put_object(heavier)  # replaces the object; the asset and the features stay
+    assert store.get_object("mug").spec.mass_kg == 0.9 and store.get_object("mug").extents is None
+    assert store.get_asset(sha) == mesh and len(store.get_features("pointnet")) == 1
+    assert [o.name for o in store.list_objects()] == ["mug"]
 
 
 def test_procedural(store: MemoryStore) -> None:
