@@ -80,6 +80,14 @@ def register(app: typer.Typer) -> None:
             typer.Option("--hard-limit", help="Bound extension: NAME=LO:HI hard limit (repeatable)."),
         ] = None,
         store: Annotated[bool, typer.Option("--store/--no-store", help="Save in procedural memory.")] = True,
+        bbox_from: Annotated[
+            list[str] | None,
+            typer.Option("--bbox-from", help="Bounding box (Perrone 2019) over these objects' best "
+                                             "points instead; OBJECT is then the target (repeatable)."),
+        ] = None,
+        per_run: Annotated[int, typer.Option(help="--bbox-from: best points taken per run.")] = 1,
+        slack: Annotated[float, typer.Option(help="--bbox-from: outlier quantile (0 = min/max).")] = 0.0,
+        margin: Annotated[float, typer.Option(help="--bbox-from: widen by this fraction of the width.")] = 0.0,
     ) -> None:
         """Reduce the bounds from OBJECT's search iterations (Petit et al. 2020, Algorithm 1).
 
@@ -91,6 +99,9 @@ def register(app: typer.Typer) -> None:
         from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object
         from memory import MemoryStore
 
+        if bbox_from:
+            _bbox(object_name, bbox_from, db, as_json, store, per_run, slack, margin)
+            return
         try:
             with MemoryStore.open(db, read_only=not store) as mem:
                 ext = None
@@ -136,3 +147,42 @@ def register(app: typer.Typer) -> None:
         where = f"stored as bounds_id {bounds_id}" if store else "not stored (--no-store)"
         con.print(f"changed: {', '.join(result.changed) or 'none'}; {where}; {result.code_version}",
                   highlight=False)
+
+
+def _bbox(target: str, sources: list[str], db: Path, as_json: bool, store: bool, per_run: int,
+          slack: float, margin: float) -> None:
+    """``farm bounds TARGET --bbox-from A --bbox-from B``: the Perrone et al. bounding box."""
+    import json
+
+    from coordinator.meta.bounds import bounding_box_for_objects
+    from memory import MemoryStore
+    from shared.space import DEFAULT_SPACE
+
+    try:
+        with MemoryStore.open(db, read_only=not store) as mem:
+            box = bounding_box_for_objects(mem, sources, DEFAULT_SPACE, per_run=per_run,
+                                           slack_quantile=slack, margin=margin)
+            runs = sorted({r.run_id for name in sources for r in mem.list_runs(object_name=name)})
+            bounds_id = mem.put_reduced_bounds(box.to_record(target, source_runs=runs)) if store else None
+    except BofarmError as e:
+        raise _fail(e) from None
+    if as_json:
+        typer.echo(json.dumps({"object": target, "bounds_id": bounds_id, "method": "bbox",
+                               "sources": sources, "n_points": box.n_points,
+                               "source_bounds": box.source_space.bounds(),
+                               "reduced_bounds": box.space.bounds()}, indent=2))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"Bounding box for {target} from {', '.join(sources)}  ({box.n_points} points)")
+    for col in ("param", "default", "box"):
+        table.add_column(col, justify="left" if col == "param" else "right", no_wrap=True)
+    for p, q in zip(box.source_space.parameters, box.space.parameters):
+        table.add_row(p.name, f"[{p.lo:.4g}, {p.hi:.4g}]", f"[bold yellow][{q.lo:.4g}, {q.hi:.4g}][/]")
+    con = Console()
+    if not con.is_terminal and con.width < 100:
+        con = Console(width=100)
+    con.print(table)
+    con.print(f"{'stored as bounds_id ' + str(bounds_id) if store else 'not stored (--no-store)'}; "
+              f"{box.code_version}", highlight=False)

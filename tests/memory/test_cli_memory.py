@@ -84,3 +84,18 @@ def test_bounds_errors(db: Path) -> None:
     assert res.exit_code == 2 and "no scored search iterations" in res.output and "at least 12" in res.output
     res = runner.invoke(app, ["bounds", "src", "--db", str(db), "--no-store", "--hard-limit", "p1"])
     assert res.exit_code == 2 and "NAME=LO:HI" in res.output
+
+
+def test_bounds_bounding_box_variant(db: Path) -> None:
+    res = runner.invoke(app, ["bounds", "target", "--db", str(db), "--bbox-from", "src", "--json"])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.output)
+    assert data["method"] == "bbox" and data["n_points"] == 4 and data["bounds_id"] is not None
+    with MemoryStore.open(db, read_only=True) as m:
+        rec = m.latest_reduced_bounds("target", method="bbox")
+        _, pts, _ = m.query("SELECT run_id, max(score) FROM search_iterations GROUP BY run_id")
+    assert rec is not None and rec.provenance["source_objects"] == ["src"] and len(pts) == 4
+    res = runner.invoke(app, ["bounds", "target", "--db", str(db), "--bbox-from", "src", "--no-store", "--slack", "0.2"])
+    assert res.exit_code == 0 and "Bounding box for target from src" in res.output
+    res = runner.invoke(app, ["bounds", "target", "--db", str(db), "--bbox-from", "ghost", "--no-store"])
+    assert res.exit_code == 2 and "none of the objects" in res.output
