@@ -211,6 +211,8 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
     cls = _REGISTRY.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise ProtocolError(f"unknown message kind {kind!r}; known kinds: {', '.join(known_kinds())}")
+    if expect is not None and not issubclass(cls, expect):
+        raise ProtocolError(f"expected a {expect.KIND!r} message, got {kind!r}")
     try:
         msg = cls.model_validate(obj)
     except ValidationError as e:
@@ -218,6 +220,4 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
             f"{'.'.join(str(p) for p in err['loc']) or '(message)'}: {err['msg']}" for err in e.errors()[:5]
         )
         raise ProtocolError(f"invalid {kind!r} message: {errs}") from None
-    if expect is not None and not isinstance(msg, expect):
-        raise ProtocolError(f"expected a {expect.KIND!r} message, got {kind!r}")
     return msg

@@ -297,7 +297,10 @@ class _SlotRunner:
                 try:
                     data = conn.recv_bytes()
                 except (EOFError, OSError):
-                    code = self.proc.proc.exitcode if self.proc.proc is not None else None
+                    code = None
+                    if self.proc.proc is not None:
+                        self.proc.proc.join(timeout=2)
+                        code = self.proc.proc.exitcode
                     self.proc.kill()
                     outcome = EvalOutcome(
                         status=EvalStatus.FAILED,

@@ -64,7 +64,9 @@ class Farm:
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.seen: list[Any] = []
 
-    def start_worker(self, worker_id: str, slots: int = 1, evaluator: str = "trivial", *extra: str) -> subprocess.Popen[bytes]:
+    def start_worker(
+        self, worker_id: str, slots: int = 1, evaluator: str = "trivial", *extra: str, env: dict[str, str] | None = None
+    ) -> subprocess.Popen[bytes]:
         log = open(self.tmp / f"{worker_id}.log", "wb")
         p = launch(
             self.endpoint,
@@ -75,7 +77,7 @@ class Farm:
             cwd=ROOT,
             stdout=log,
             stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
         )
         self.procs[worker_id] = p
         return p

@@ -1,0 +1,147 @@
+"""The worker process: refuses malformed jobs itself, enforces the time limit (kills and restarts
+the slot process), survives a crashing slot, and shuts down cleanly on SIGTERM (finishing or
+handing back its job). Real `farm worker` processes on loopback Zenoh."""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from coordinator.dispatch import DispatchConfig, JobDone, JobFailed, JobSpec, WorkerLost
+from shared import keys
+from shared.evaluation import EvalRequest, EvalStatus, SimSettings
+from shared.protocol import PROTOCOL_VERSION, JobRejected, JobResult, decode
+from tests.farm.test_dispatch import Farm, make_job, n_done, of
+
+pytestmark = pytest.mark.timeout(120)
+PLUG = "python:tests.worker.test_evaluators:"
+
+
+@pytest.fixture
+def farm(tmp_path: Path) -> Iterator[Farm]:
+    f = Farm(tmp_path, DispatchConfig(max_attempts=3, late_reply_grace_s=5.0, handback_backoff_s=0.1))
+    try:
+        yield f
+    finally:
+        f.close()
+
+
+def sleep_job(i: int, sleep_s: float, time_limit_s: float) -> JobSpec:
+    req = EvalRequest(object_name="box", params={"p1": sleep_s}, seed=i, settings=SimSettings(time_limit_s=time_limit_s))
+    return JobSpec(job_id=f"r/{i}", campaign_id="c", run_id="r", iteration=i, request=req, timeout_s=time_limit_s + 3)
+
+
+def raw_get(farm: Farm, key: str, payload: bytes) -> list[tuple[bool, bytes]]:
+    out = []
+    for r in farm.session.get(key, payload=payload, timeout=5):
+        out.append((True, r.ok.payload.to_bytes()) if r.ok is not None else (False, r.err.payload.to_bytes()))
+    return out
+
+
+def test_worker_refuses_malformed_jobs_and_keeps_serving(farm: Farm) -> None:
+    farm.start_worker("w0", 1)
+    farm.wait_joined("w0")
+    key = keys.slot_job("w0", 0)
+    cases = {
+        b"{not json": "not valid JSON",
+        json.dumps({"v": PROTOCOL_VERSION + 1, "kind": "job"}).encode(): f"protocol version {PROTOCOL_VERSION + 1}",
+        json.dumps({"v": PROTOCOL_VERSION, "kind": "result"}).encode(): "expected a 'job' message",
+        json.dumps({"v": PROTOCOL_VERSION, "kind": "job", "job_id": "x"}).encode(): "Field required",
+    }
+    for payload, marker in cases.items():
+        replies = raw_get(farm, key, payload)
+        assert len(replies) == 1 and replies[0][0] is False
+        msg = decode(replies[0][1])
+        assert isinstance(msg, JobRejected) and marker in msg.reason, msg
+    # a slot that does not exist
+    replies = raw_get(farm, keys.slot_job("w0", 5), b"{}")
+    assert replies and replies[0][0] is False and "no slot 5" in decode(replies[0][1]).reason  # type: ignore[attr-defined]
+    # a well-formed job still gets a proper result, through the dispatcher too
+    farm.dispatcher.submit(make_job(1))
+    farm.events_until(n_done(1), timeout=15)
+    assert of(farm.seen, JobDone)[0].outcome.status is EvalStatus.OK
+
+
+def test_time_limit_kills_slot_and_replies_timeout_then_slot_recovers(farm: Farm) -> None:
+    farm.start_worker("w0", 1, PLUG + "plugin_sleep")
+    farm.wait_joined("w0")
+    t0 = time.monotonic()
+    farm.dispatcher.submit(sleep_job(0, sleep_s=30.0, time_limit_s=0.5))
+    farm.dispatcher.submit(sleep_job(1, sleep_s=0.0, time_limit_s=5.0))
+    farm.events_until(n_done(2), timeout=30)
+    first, second = of(farm.seen, JobDone)
+    assert first.job_id == "r/0" and first.outcome.status is EvalStatus.TIMEOUT and first.outcome.score is None
+    assert "time limit" in (first.outcome.failure_reason or "")
+    assert 0.5 <= first.outcome.wall_s < 3.0
+    assert second.outcome.status is EvalStatus.OK and second.outcome.score == 42.0
+    assert time.monotonic() - t0 < 15
+    assert not of(farm.seen, JobFailed)  # a timeout is data, not a failed attempt
+
+
+def test_crashing_slot_is_a_failed_outcome_and_is_restarted(farm: Farm) -> None:
+    farm.start_worker("w0", 1, PLUG + "plugin_crash")
+    farm.wait_joined("w0")
+    farm.dispatcher.submit(sleep_job(0, sleep_s=1.0, time_limit_s=5.0))  # p1 > 0: os._exit(7)
+    farm.dispatcher.submit(sleep_job(1, sleep_s=0.0, time_limit_s=5.0))
+    farm.events_until(n_done(2), timeout=30)
+    first, second = of(farm.seen, JobDone)
+    assert first.outcome.status is EvalStatus.FAILED and "exit code 7" in (first.outcome.failure_reason or "")
+    assert second.outcome.status is EvalStatus.OK
+
+
+def test_sigterm_finishes_the_running_job_and_exits_cleanly(farm: Farm) -> None:
+    p = farm.start_worker("w0", 1, PLUG + "plugin_env_sleep", "--drain-s", "10", env={"BOFARM_TEST_SLEEP_S": "1.0"})
+    farm.wait_joined("w0")
+    farm.dispatcher.submit(make_job(0))
+    farm.wait_for(lambda: farm.dispatcher.in_flight() == 1, 10, "job in flight")
+    time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    farm.events_until(lambda evs: bool(of(evs, WorkerLost)), timeout=20)
+    assert p.wait(timeout=10) == 0
+    done = of(farm.seen, JobDone)
+    assert len(done) == 1 and done[0].worker_id == "w0" and done[0].outcome.score == 7.0
+    assert not of(farm.seen, JobFailed)
+    # the job finished before the worker left
+    assert farm.seen.index(done[0]) < farm.seen.index(of(farm.seen, WorkerLost)[0])
+
+
+def test_sigterm_hands_back_a_long_job_which_is_redone_elsewhere(farm: Farm) -> None:
+    p = farm.start_worker("w0", 1, PLUG + "plugin_env_sleep", "--drain-s", "0.3", env={"BOFARM_TEST_SLEEP_S": "30"})
+    farm.wait_joined("w0")
+    farm.dispatcher.submit(make_job(0, time_limit_s=60.0))
+    farm.wait_for(lambda: farm.dispatcher.in_flight() == 1, 10, "job in flight")
+    farm.start_worker("w1", 1, PLUG + "plugin_env_sleep", env={"BOFARM_TEST_SLEEP_S": "0"})
+    farm.wait_joined("w1")
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=15) == 0
+    assert time.monotonic() - t0 < 8  # did not wait for the 30 s evaluation
+    farm.events_until(n_done(1), timeout=20)
+    done = of(farm.seen, JobDone)
+    assert done[0].worker_id == "w1" and done[0].attempt_id == 2
+    assert not of(farm.seen, JobFailed)  # a hand-back is not a failure
+    assert farm.dispatcher.stats().handed_back == 1
+
+
+def test_reply_is_a_typed_result_with_echo(farm: Farm) -> None:
+    """The raw reply of a slot is a JobResult echoing the job (what the dispatcher checks)."""
+    farm.start_worker("w0", 1)
+    farm.wait_joined("w0")
+    spec = make_job(3)
+    from shared.protocol import Job
+
+    job = Job(
+        campaign_id=spec.campaign_id, run_id=spec.run_id, iteration=spec.iteration, job_id=spec.job_id,
+        attempt_id=4, request=spec.request, deadline_s=spec.timeout_s,
+    )
+    replies = raw_get(farm, keys.slot_job("w0", 0), job.encode())
+    assert len(replies) == 1 and replies[0][0]
+    res = decode(replies[0][1], JobResult)
+    assert isinstance(res, JobResult)
+    assert (res.job_id, res.attempt_id, res.worker_id, res.slot, res.params) == ("r/3", 4, "w0", 0, spec.request.params)
+    assert res.disposition == "done" and res.outcome is not None and res.outcome.status is EvalStatus.OK
