@@ -97,7 +97,8 @@ def _die_with_parent() -> None:
 def slot_main(conn: multiprocessing.connection.Connection, evaluator_spec: str, index: int) -> None:
     """Entry point of a slot process: evaluate jobs from ``conn`` one at a time until EOF.
 
-    In: JSON ``{"job": <Job JSON>, "mesh_file": str | null}``. Out: ``EvalOutcome`` JSON.
+    In: ``MESH_PATH \n JOB_JSON`` (an empty path when the job names no asset). Out: the
+    ``EvalOutcome`` JSON.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when slots stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -109,9 +110,9 @@ def slot_main(conn: multiprocessing.connection.Connection, evaluator_spec: str, 
             data = conn.recv_bytes()
         except (EOFError, OSError):
             return
-        msg = json.loads(data)
-        job = decode_as(msg["job"], Job)
-        mesh = msg.get("mesh_file")
+        mesh_b, _, job_b = data.partition(b"\n")
+        job = decode_as(job_b, Job)
+        mesh = mesh_b.decode()
         ctx = EvalContext(
             request=job.request,
             obj=job.obj,
@@ -221,7 +222,7 @@ class _SlotRunner:
     def __init__(self, node: WorkerNode, index: int) -> None:
         self.node = node
         self.index = index
-        self.q: queue.SimpleQueue[tuple[Any, Job] | None] = queue.SimpleQueue()
+        self.q: queue.SimpleQueue[tuple[Any, Job, bytes, bool] | None] = queue.SimpleQueue()
         self.lock = threading.Lock()
         self.busy = False
         self.done = 0
@@ -233,24 +234,21 @@ class _SlotRunner:
             item = self.q.get()
             if item is None:
                 return
-            query, job = item
+            query, job, raw, sent = item
             try:
                 try:
-                    res = self._execute(job)
+                    res = self._execute(job, raw, sent)
                 except _HandBack as e:
                     res = _result(job, self.node.worker_id, self.index, disposition="handed_back", reason=str(e))
-                self._clear_busy()
                 query.reply(query.key_expr, res.encode())
                 if res.disposition == "done":
                     self.done += 1
             except _Refuse as e:
-                self._clear_busy()
                 query.reply_err(
                     JobRejected(worker_id=self.node.worker_id, reason=str(e), job_id=job.job_id, attempt_id=job.attempt_id).encode()
                 )
             except Exception as e:  # never leave a query unanswered because of a bug
                 log.exception("slot %d: error running job %s", self.index, job.job_id)
-                self._clear_busy()
                 with contextlib.suppress(Exception):
                     query.reply_err(JobRejected(worker_id=self.node.worker_id, reason=f"worker error: {e}").encode())
             finally:
@@ -258,6 +256,7 @@ class _SlotRunner:
                     query.drop()
             if not self.proc.alive() and not self.node.stopping:
                 self._restart()
+            self._clear_busy()
 
     def _restart(self) -> None:
         self.proc.kill()
@@ -268,10 +267,22 @@ class _SlotRunner:
         with self.lock:
             self.busy = False
 
-    def _execute(self, job: Job) -> JobResult | _RawResult:
+    def try_send_now(self, job: Job, raw: bytes) -> bool:
+        """Fast path, from the Zenoh callback while the slot is idle: hand the job to the slot
+        process at once (a small write to an idle pipe, never blocks). Jobs that need an asset
+        go through the runner thread (fetching may be slow)."""
+        if job.request.object_hash or not self.proc.alive() or self.proc.conn is None:
+            return False
+        try:
+            self.proc.conn.send_bytes(b"\n" + raw)
+        except OSError:
+            return False
+        return True
+
+    def _execute(self, job: Job, raw: bytes, sent: bool) -> JobResult | _RawResult:
         node = self.node
         mesh: Path | None = None
-        if job.request.object_hash:
+        if not sent and job.request.object_hash:
             suffix = "." + job.obj.mesh_format if job.obj is not None else ""
             try:
                 mesh = node.cache.get(job.request.object_hash, suffix)
@@ -279,12 +290,13 @@ class _SlotRunner:
                 raise _Refuse(f"asset {job.request.object_hash}: {e}") from e
             except Exception as e:  # AssetError is an EvaluationError
                 raise _Refuse(f"asset {job.request.object_hash}: {e}") from e
-        if not self.proc.alive():
+        if not sent and not self.proc.alive():
             self._restart()
         conn = self.proc.conn
         if conn is None:  # pragma: no cover - start() always sets it
             raise _Refuse("slot process has no pipe")
-        conn.send_bytes(json.dumps({"job": job.encode().decode(), "mesh_file": str(mesh) if mesh else None}).encode())
+        if not sent:
+            conn.send_bytes((str(mesh) if mesh else "").encode() + b"\n" + raw)
         limit = job.time_limit_s
         t0 = time.monotonic()
         deadline = t0 + limit
@@ -387,8 +399,9 @@ class WorkerNode:
         payload = query.payload
         if payload is None:
             return refuse("job query without a payload")
+        raw = payload.to_bytes()
         try:
-            job = decode_as(payload.to_bytes(), Job)
+            job = decode_as(raw, Job)
         except ProtocolError as e:
             return refuse(str(e))
         runner = self.runners[slot]
@@ -398,9 +411,9 @@ class WorkerNode:
             with runner.lock:
                 busy = runner.busy
                 runner.busy = True
-            if not busy:
-                runner.q.put((query, job))
-                return
+                if not busy:
+                    runner.q.put((query, job, raw, runner.try_send_now(job, raw)))
+                    return
             reason = f"slot {slot} is busy with another job"
         self.handed_back += 1
         res = _result(job, self.worker_id, slot, disposition="handed_back", reason=reason)
@@ -445,7 +458,7 @@ class WorkerNode:
                         break
                     if item is None:
                         continue
-                    query, job = item
+                    query, job = item[0], item[1]
                     with contextlib.suppress(Exception):
                         query.reply(
                             query.key_expr,

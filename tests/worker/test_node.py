@@ -145,3 +145,23 @@ def test_reply_is_a_typed_result_with_echo(farm: Farm) -> None:
     assert isinstance(res, JobResult)
     assert (res.job_id, res.attempt_id, res.worker_id, res.slot, res.params) == ("r/3", 4, "w0", 0, spec.request.params)
     assert res.disposition == "done" and res.outcome is not None and res.outcome.status is EvalStatus.OK
+
+
+def test_command_evaluator_end_to_end(farm: Farm, tmp_path: Path) -> None:
+    """A worker driving an external program (params JSON on stdin, score JSON on stdout)."""
+    import sys
+
+    script = tmp_path / "blackbox.py"
+    script.write_text(
+        "import json, sys\n"
+        "job = json.load(sys.stdin)\n"
+        "print(json.dumps({'score': round(10 * job['params']['p1'] + job['seed'], 6)}))\n"
+    )
+    farm.start_worker("w0", 2, f"command:{sys.executable} {script}")
+    farm.wait_joined("w0")
+    for i in range(4):
+        farm.dispatcher.submit(sleep_job(i, sleep_s=0.5 * i, time_limit_s=5.0))
+    farm.events_until(n_done(4), timeout=30)
+    got = {e.job_id: e.outcome for e in of(farm.seen, JobDone)}
+    assert {k: v.score for k, v in got.items()} == {f"r/{i}": 5.0 * i + i for i in range(4)}
+    assert all(v.evaluator == "command" and v.status is EvalStatus.OK for v in got.values())

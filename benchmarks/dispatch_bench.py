@@ -1,0 +1,343 @@
+"""Dispatch benchmarks: per-job overhead, throughput, and coordinator capacity.
+
+Run from the repository root (2 shared cores: use nice)::
+
+    nice -n 10 /tmp/venv/bin/python benchmarks/dispatch_bench.py            # all three
+    nice -n 10 /tmp/venv/bin/python benchmarks/dispatch_bench.py latency throughput
+    nice -n 10 /tmp/venv/bin/python benchmarks/dispatch_bench.py capacity --jobs 2000 --slots-per-worker 30
+
+The coordinator side is this process: a Zenoh router session owning a real
+:class:`coordinator.dispatch.Dispatcher` (as the coordinator service does).
+
+- ``latency``: 3 real ``farm worker`` processes (trivial evaluator, no sleep); one job at a
+  time; round trip submit -> JobDone, and the dispatch overhead = round trip - the evaluation's
+  own wall time (reported by the slot process). Median and p99.
+- ``throughput``: the same 3 workers (``--slots`` each), ``--jobs`` submitted at once; jobs/s,
+  and CPU milliseconds per job in the coordinator and in the workers (parents + slot processes).
+- ``capacity``: ``--jobs`` (>= 1000) jobs of distinct runs queued at once onto >= 100 slots
+  served by *synthetic* worker processes (one Zenoh session each, replying after ``--eval-ms``
+  from a timer thread instead of running slot processes — a 100-process worker fleet does not
+  fit on 2 cores; the coordinator sees exactly the same protocol). Reports completion, FIFO
+  fairness (no starvation), latency percentiles, slot utilisation and coordinator memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import os
+import queue
+import resource
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from coordinator.dispatch import DispatchConfig, Dispatcher, JobDone, JobSpec, WorkerJoined  # noqa: E402
+from shared import keys  # noqa: E402
+from shared.evaluation import EvalOutcome, EvalRequest, EvalStatus, SimSettings  # noqa: E402
+from shared.protocol import Job, JobResult, decode_as  # noqa: E402
+from shared.transport import TransportConfig, free_tcp_endpoint, open_session  # noqa: E402
+from worker.evaluators import trivial_score  # noqa: E402
+from worker.node import launch  # noqa: E402
+
+SETTINGS = SimSettings(time_limit_s=5.0)
+
+
+def spec(i: int, run: str = "r") -> JobSpec:
+    params = {f"p{k}": 0.1 * k + 1e-4 * i for k in range(1, 10)}
+    req = EvalRequest(object_name="box", params=params, seed=i, settings=SETTINGS)
+    return JobSpec(job_id=f"{run}/{i}", campaign_id="bench", run_id=run, iteration=i, request=req, timeout_s=10.0)
+
+
+def pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))]
+
+
+def cpu_of_tree(pid: int) -> float:
+    """CPU seconds (user+sys) of a process and its direct children (the slot processes)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    pids = [pid]
+    try:
+        for t in os.listdir(f"/proc/{pid}/task"):
+            pids += [int(x) for x in open(f"/proc/{pid}/task/{t}/children").read().split()]
+    except OSError:
+        pass
+    total = 0.0
+    for p in pids:
+        try:
+            f = open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()
+            total += (int(f[11]) + int(f[12])) / tick
+        except OSError:
+            pass
+    return total
+
+
+def self_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+class Coordinator:
+    def __init__(self) -> None:
+        self.endpoint = free_tcp_endpoint()
+        self.session = open_session(TransportConfig.router(self.endpoint))
+        self.dispatcher = Dispatcher(self.session, DispatchConfig(late_reply_grace_s=5.0))
+        self.dispatcher.start()
+        self.procs: list[subprocess.Popen[bytes]] = []
+
+    def wait_slots(self, n: int, timeout: float = 120) -> None:
+        end = time.monotonic() + timeout
+        while self.dispatcher.free_slots() < n:
+            if time.monotonic() > end:
+                raise SystemExit(f"only {self.dispatcher.free_slots()} of {n} slots joined")
+            time.sleep(0.05)
+        while True:  # drop the join events
+            try:
+                self.dispatcher.events.get_nowait()
+            except queue.Empty:
+                break
+
+    def close(self) -> None:
+        for p in self.procs:
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        self.dispatcher.close()
+        self.session.close()
+
+
+def wait_done(d: Dispatcher, n: int, timeout: float = 300) -> list[tuple[float, JobDone]]:
+    out = []
+    end = time.monotonic() + timeout
+    while len(out) < n:
+        ev = d.events.get(timeout=max(0.1, end - time.monotonic()))
+        if isinstance(ev, JobDone):
+            out.append((time.perf_counter(), ev))
+        elif not isinstance(ev, WorkerJoined):
+            print("  event:", ev)
+    return out
+
+
+# --- latency and throughput with real worker processes ----------------------------------------------
+def real_workers(c: Coordinator, n: int, slots: int) -> None:
+    for i in range(n):
+        c.procs.append(
+            launch(c.endpoint, slots, "trivial", worker_id=f"bench{i}", cwd=ROOT,
+                   extra_args=("--cache-dir", "/tmp/bofarm-bench-cache"),
+                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+        )
+    c.wait_slots(n * slots)
+    time.sleep(1.0)
+
+
+def bench_latency(args: argparse.Namespace) -> dict[str, float]:
+    c = Coordinator()
+    try:
+        real_workers(c, 3, 1)
+        d = c.dispatcher
+        for i in range(50):  # warm-up
+            d.submit(spec(i, "warm"))
+            wait_done(d, 1)
+        rtt, over = [], []
+        for i in range(args.latency_jobs):
+            t0 = time.perf_counter()
+            d.submit(spec(i, "lat"))
+            (t1, ev), = wait_done(d, 1)
+            rtt.append((t1 - t0) * 1e3)
+            over.append((t1 - t0 - ev.outcome.wall_s) * 1e3)
+        res = {
+            "rtt_median_ms": statistics.median(rtt), "rtt_p99_ms": pct(rtt, 99),
+            "overhead_median_ms": statistics.median(over), "overhead_p99_ms": pct(over, 99),
+        }
+        print(f"latency  ({args.latency_jobs} sequential jobs, 3 workers x 1 slot, trivial evaluator)")
+        print(f"  round trip submit->JobDone : median {res['rtt_median_ms']:.3f} ms   p99 {res['rtt_p99_ms']:.3f} ms")
+        print(f"  dispatch overhead (- eval) : median {res['overhead_median_ms']:.3f} ms   p99 {res['overhead_p99_ms']:.3f} ms")
+        return res
+    finally:
+        c.close()
+
+
+def bench_throughput(args: argparse.Namespace) -> dict[str, float]:
+    c = Coordinator()
+    try:
+        real_workers(c, 3, args.slots)
+        d = c.dispatcher
+        for i in range(200):
+            d.submit(spec(i, "warm"))
+        wait_done(d, 200)
+        best: dict[str, float] = {}
+        for rnd in range(args.rounds):
+            c0, w0 = self_cpu(), sum(cpu_of_tree(p.pid) for p in c.procs)
+            t0 = time.perf_counter()
+            for i in range(args.jobs):
+                d.submit(spec(i, f"tp{rnd}"))
+            done = wait_done(d, args.jobs)
+            dt = done[-1][0] - t0
+            c1, w1 = self_cpu(), sum(cpu_of_tree(p.pid) for p in c.procs)
+            r = {
+                "jobs_per_s": args.jobs / dt,
+                "coord_cpu_ms_per_job": (c1 - c0) / args.jobs * 1e3,
+                "worker_cpu_ms_per_job": (w1 - w0) / args.jobs * 1e3,
+            }
+            print(
+                f"throughput round {rnd}: {args.jobs} jobs, 3 workers x {args.slots} slots: {r['jobs_per_s']:.0f} jobs/s "
+                f"(coordinator {r['coord_cpu_ms_per_job']:.2f} ms CPU/job, workers {r['worker_cpu_ms_per_job']:.2f} ms CPU/job)"
+            )
+            if r["jobs_per_s"] > best.get("jobs_per_s", 0):
+                best = r
+        return best
+    finally:
+        c.close()
+
+
+# --- capacity with synthetic workers ---------------------------------------------------------
+def synthetic_worker(endpoint: str, worker_id: str, slots: int, eval_ms: float) -> None:
+    """A worker process without slot processes: replies after eval_ms from one timer thread."""
+    session = open_session(TransportConfig.client(endpoint))
+    timers: list[tuple[float, int, Any, bytes]] = []
+    cv = threading.Condition()
+    seq = [0]
+
+    def on_query(query: Any) -> None:
+        job = decode_as(query.payload.to_bytes(), Job)
+        _, slot = keys.parse_slot_job(str(query.key_expr))
+        res = JobResult(
+            campaign_id=job.campaign_id, run_id=job.run_id, iteration=job.iteration, job_id=job.job_id,
+            attempt_id=job.attempt_id, worker_id=worker_id, slot=slot, params=job.request.params,
+            outcome=EvalOutcome(status=EvalStatus.OK, score=trivial_score(job.request.params, job.request.seed),
+                                wall_s=eval_ms / 1e3, evaluator="synthetic"),
+        ).encode()
+        with cv:
+            seq[0] += 1
+            heapq.heappush(timers, (time.monotonic() + eval_ms / 1e3, seq[0], query, res))
+            cv.notify()
+
+    def timer_loop() -> None:
+        while True:
+            with cv:
+                while not timers or timers[0][0] > time.monotonic():
+                    cv.wait(timeout=None if not timers else max(0.0, timers[0][0] - time.monotonic()))
+                _, _, query, res = heapq.heappop(timers)
+            query.reply(query.key_expr, res)
+            query.drop()
+
+    threading.Thread(target=timer_loop, daemon=True).start()
+    qbl = session.declare_queryable(keys.worker_slot_jobs(worker_id), on_query)
+    tok = session.liveliness().declare_token(keys.worker_liveliness(worker_id, slots))
+    try:
+        sys.stdin.read()  # until the benchmark closes our stdin
+    finally:
+        tok.undeclare()
+        qbl.undeclare()
+        session.close()
+
+
+def bench_capacity(args: argparse.Namespace) -> dict[str, float]:
+    c = Coordinator()
+    try:
+        n_slots = args.workers * args.slots_per_worker
+        for i in range(args.workers):
+            c.procs.append(subprocess.Popen(
+                [sys.executable, __file__, "--synthetic-worker", c.endpoint, f"syn{i}", str(args.slots_per_worker), str(args.eval_ms)],
+                stdin=subprocess.PIPE, cwd=ROOT,
+            ))
+        c.wait_slots(n_slots)
+        d = c.dispatcher
+        for i in range(n_slots):  # warm-up
+            d.submit(spec(i, "warm"))
+        wait_done(d, n_slots)
+        rss0 = rss_mb()
+        c0 = self_cpu()
+        specs = [spec(0, f"run{i:05d}") for i in range(args.jobs)]  # one job per run: jobs of distinct runs
+        t0 = time.perf_counter()
+        submit_t = {}
+        for s in specs:
+            submit_t[s.job_id] = time.perf_counter()
+            d.submit(s)
+        t_sub = time.perf_counter() - t0
+        peak_queue = d.queued()
+        done = wait_done(d, args.jobs, timeout=600)
+        makespan = done[-1][0] - t0
+        rss1 = rss_mb()
+        cpu = self_cpu() - c0
+        order = {s.job_id: k for k, s in enumerate(specs)}
+        lat = [(t - submit_t[ev.job_id]) * 1e3 for t, ev in done]
+        # fairness: how far out of FIFO order did jobs complete? (in slot-waves of n_slots)
+        displacement = [abs(k - order[ev.job_id]) for k, (_, ev) in enumerate(done)]
+        ideal = -(-args.jobs // n_slots) * args.eval_ms / 1e3
+        util = args.jobs * args.eval_ms / 1e3 / (n_slots * makespan)
+        res = {
+            "jobs": args.jobs, "slots": n_slots, "makespan_s": makespan, "ideal_makespan_s": ideal,
+            "jobs_per_s": args.jobs / makespan, "slot_utilisation": util,
+            "latency_p50_ms": pct(lat, 50), "latency_p99_ms": pct(lat, 99), "latency_max_ms": max(lat),
+            "max_order_displacement": max(displacement), "submit_us_per_job": t_sub / args.jobs * 1e6,
+            "coord_cpu_ms_per_job": cpu / args.jobs * 1e3, "rss_before_mb": rss0, "rss_after_mb": rss1,
+            "peak_queued": peak_queue,
+        }
+        print(f"capacity ({args.jobs} jobs of {args.jobs} runs at once, {n_slots} slots on {args.workers} synthetic workers, {args.eval_ms:g} ms evaluations)")
+        print(f"  all {len(done)} done, each exactly once: {len({e.job_id for _, e in done}) == args.jobs}")
+        print(f"  makespan {makespan:.2f} s (ideal {ideal:.2f} s) -> {res['jobs_per_s']:.0f} jobs/s, slot utilisation {util:.0%}")
+        print(f"  submit->done latency: p50 {res['latency_p50_ms']:.0f} ms, p99 {res['latency_p99_ms']:.0f} ms, max {res['latency_max_ms']:.0f} ms")
+        print(f"  FIFO fairness: max completion-order displacement {res['max_order_displacement']} (slots {n_slots}); no starvation if ~<= slots")
+        print(f"  submit() cost {res['submit_us_per_job']:.1f} us/job; coordinator CPU {res['coord_cpu_ms_per_job']:.2f} ms/job")
+        print(f"  coordinator RSS {rss0:.0f} MB -> {rss1:.0f} MB ({(rss1 - rss0) / args.jobs * 1024:.1f} kB/job)")
+        return res
+    finally:
+        for p in c.procs:
+            if p.stdin:
+                p.stdin.close()
+        c.close()
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--synthetic-worker":
+        ep, wid, slots, eval_ms = sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5])
+        synthetic_worker(ep, wid, slots, eval_ms)
+        return
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("which", nargs="*", default=["latency", "throughput", "capacity"])
+    ap.add_argument("--latency-jobs", type=int, default=1000)
+    ap.add_argument("--jobs", type=int, default=None, help="jobs per throughput round / capacity run")
+    ap.add_argument("--slots", type=int, default=2, help="slots per real worker (throughput)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--workers", type=int, default=4, help="synthetic workers (capacity)")
+    ap.add_argument("--slots-per-worker", type=int, default=30)
+    ap.add_argument("--eval-ms", type=float, default=50.0)
+    args = ap.parse_args()
+    print(f"bofarm dispatch benchmark — {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    for w in args.which:
+        if w == "latency":
+            bench_latency(args)
+        elif w == "throughput":
+            if args.jobs is None:
+                args.jobs = 3000
+            bench_throughput(args)
+            args.jobs = None
+        elif w == "capacity":
+            if args.jobs is None:
+                args.jobs = 2000
+            bench_capacity(args)
+        else:
+            raise SystemExit(f"unknown benchmark {w!r}")
+
+
+if __name__ == "__main__":
+    main()
