@@ -193,18 +193,25 @@ class MemoryMetaLearner:
 
         from memory.records import FeatureRecord
 
-        for rec in self.store.get_features(model.descriptor, model.model_version):
-            if rec.object_name == name:
-                return np.asarray(rec.feature, dtype=float)
+        def stored() -> Any:
+            for rec in self.store.get_features(model.descriptor, model.model_version):
+                if rec.object_name == name:
+                    return np.asarray(rec.feature, dtype=float)
+            return None
+
+        f = stored()
+        if f is not None:
+            return f
         spec = self.resolver.spec(name)
         data = self.resolver.asset(spec.mesh_sha256) if spec is not None else None
         if data is None:
             raise MetaLearningError(f"no mesh for object {name!r}: cannot compute its shape feature")
         f = model.feature(data)
+        remember_objects(self.store, self.resolver, [name])
         self.store.put_feature(
             FeatureRecord(object_name=name, descriptor=model.descriptor, model_version=model.model_version, feature=[float(x) for x in f])
         )
-        return f
+        return stored()  # as stored, so a later (resumed) choice computes the very same distances
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]:
         from coordinator.meta.similarity import SimilarityModel
@@ -668,6 +675,7 @@ class Coordinator:
                     status="pending",
                 )
             )
+        self._remember_objects(campaign)
         cs = self._add_campaign(cid, campaign, created, specs)
         known_done = not any(s.role == "known" for s in specs)
         for spec in specs:
@@ -675,6 +683,11 @@ class Coordinator:
             self._execute(m, m.handle(Start(sources_done=known_done)))
         log.info("campaign %s (%s) queued: %d runs", cid, campaign.name, len(specs))
         return cs.campaign_id, len(specs)
+
+    def _remember_objects(self, campaign: Campaign) -> None:
+        """Put the campaign's catalogue objects (spec + mesh bytes) into the semantic memory, so
+        that their features, runs and bounds refer to a stored object."""
+        remember_objects(self.store, self.resolver, campaign.object_names())
 
     def _add_campaign(self, cid: str, campaign: Campaign, created: float, specs: list[RunSpec]) -> _CampaignState:
         self._order += 1
@@ -899,6 +912,18 @@ class Coordinator:
     def is_idle(self) -> bool:
         """Every campaign finished (the demo and tests wait for this)."""
         return all(cs.state in ("done", "cancelled") for cs in self.campaigns.values())
+
+
+def remember_objects(store: MemoryStore, resolver: ObjectResolver, names: Iterable[str]) -> None:
+    """Store each named object the memory lacks (spec + mesh bytes from the resolver)."""
+    from memory.records import ObjectRecord
+
+    have = {rec.name for rec in store.list_objects()}
+    for name in names:
+        spec = resolver.spec(name)
+        if name in have or spec is None:
+            continue
+        store.put_object(ObjectRecord(spec=spec), mesh_bytes=resolver.asset(spec.mesh_sha256))
 
 
 def _iteration_of(job_id: str) -> int:
