@@ -186,7 +186,7 @@ class Record:
     phase: str
     request: EvalRequest
     outcome: EvalOutcome
-    state: dict[str, Any]
+    state: dict[str, Any] | None  # None only when the engine failed and cannot snapshot
 
 
 @dataclass(frozen=True)
@@ -388,21 +388,50 @@ class RunMachine:
         job = self._take(ev)
         assert self.bo is not None  # noqa: S101 - invariant of RUNNING
         out = ev.outcome
-        if out.status is EvalStatus.OK and out.score is not None:
-            self.bo.tell(ev.iteration, out.score)
-            if job.phase != "final":
-                self.best = out.score if self.best is None else max(self.best, out.score)
-        else:
-            self.bo.tell_failure(ev.iteration, out.failure_reason or out.status.value)
+        try:
+            if out.status is EvalStatus.OK and out.score is not None:
+                self.bo.tell(ev.iteration, out.score)
+            else:
+                self.bo.tell_failure(ev.iteration, out.failure_reason or out.status.value)
+        except Exception as e:  # noqa: BLE001 - the engine failed: keep the data, abort the run
+            return self._engine_failed(job, ev.attempt_id, ev.worker_id, out, e)
+        if out.status is EvalStatus.OK and out.score is not None and job.phase != "final":
+            self.best = out.score if self.best is None else max(self.best, out.score)
         return self._after_tell(job, ev.attempt_id, ev.worker_id, out)
 
     def _poisoned(self, ev: JobPoisoned) -> list[Command]:
         job = self._take(ev)
         assert self.bo is not None  # noqa: S101 - invariant of RUNNING
         reason = f"job poisoned: {ev.reason}"
-        self.bo.tell_failure(ev.iteration, reason)
         outcome = EvalOutcome(status=EvalStatus.FAILED, failure_reason=reason, evaluator="dispatcher")
+        try:
+            self.bo.tell_failure(ev.iteration, reason)
+        except Exception as e:  # noqa: BLE001
+            return self._engine_failed(job, ev.attempt_id, ev.worker_id, outcome, e)
         return self._after_tell(job, ev.attempt_id, ev.worker_id, outcome)
+
+    def _engine_failed(self, job: SubmitJob, attempt_id: int, worker_id: str, outcome: EvalOutcome, e: Exception) -> list[Command]:
+        """The BO engine raised on a tell (e.g. a degenerate GP fit): the evaluation is still
+        recorded (it is data), the run is aborted with the reason, its other jobs cancelled."""
+        assert self.bo is not None  # noqa: S101
+        del self.pending[job.iteration]
+        redo = self.recorded.get(job.iteration, 0)
+        self.recorded[job.iteration] = redo + 1
+        self.told += 1
+        try:
+            state = self.bo.to_state()
+        except Exception:  # noqa: BLE001 - the snapshot is best effort once the engine failed
+            state = None
+        cmds: list[Command] = [
+            Record(self.run_id, job.iteration, redo, worker_id, job.phase, job.request, outcome, state)  # type: ignore[arg-type]
+        ]
+        ids = [self.pending[it].job_id for it in sorted(self.pending)]
+        self.pending.clear()
+        if ids:
+            cmds.append(CancelJobs(ids))
+        self.state = RunState.ABORTED
+        self.message = f"the BO engine failed: {type(e).__name__}: {e}"
+        return cmds + [Finished(self.run_id, RunState.ABORTED, reason=self.message)]
 
     def _after_tell(self, job: SubmitJob, attempt_id: int, worker_id: str, outcome: EvalOutcome) -> list[Command]:
         assert self.bo is not None  # noqa: S101

@@ -591,8 +591,14 @@ class Coordinator:
                     n_search=m.spec.budget.n_init + m.spec.budget.n_infill,
                 )
             )
+        snapshot = None
+        if m.bo is not None:
+            try:
+                snapshot = m.bo.to_state()
+            except Exception:  # noqa: BLE001 - an engine that failed may not snapshot
+                snapshot = None
         if self.store.get_run(m.run_id) is not None:
-            self.store.set_run_status(m.run_id, status, m.bo.to_state() if m.bo is not None else None)
+            self.store.set_run_status(m.run_id, status, snapshot)
         else:  # finished before it ever started (set-up failed, cancelled while waiting)
             from memory.records import RunRecord
 

@@ -149,3 +149,19 @@ def test_restored_run_reissues_pending_with_the_same_seeds():
     assert [c.iteration for c in cmds] == [1, 2]  # no Started: the run had its snapshot
     assert [c.request for c in cmds] == [j.request for j in jobs[1:]]
     assert m2.state is RunState.RUNNING
+
+
+def test_engine_failure_on_tell_records_the_data_and_aborts():
+    class Boom(FakeBO):
+        def tell(self, iteration, score):
+            super().tell(iteration, score)
+            raise FloatingPointError("GP likelihood is not finite")
+
+    m = RunMachine(specs()[0])
+    drive_to_ready(m, Boom(3, 2, 2))
+    _, jobs = ask(m)
+    cmds = m.handle(ResultArrived(0, 1, "w", ok(0.0)))
+    assert isinstance(cmds[0], Record) and cmds[0].iteration == 0 and cmds[0].state is not None
+    assert cmds[1] == CancelJobs([jobs[1].job_id, jobs[2].job_id])
+    assert cmds[2].state is RunState.ABORTED and "FloatingPointError" in cmds[2].reason
+    assert m.state is RunState.ABORTED and not m.pending
