@@ -139,3 +139,37 @@ def test_no_coordinator_is_said_clearly(tmp_path):
     assert isinstance(res.exception, TransportError)
     assert f"no coordinator answered on {ep}: is it running" in str(res.exception)
     assert "access denied" in str(res.exception)
+
+
+def test_query_reads_the_file_when_no_coordinator_runs(tmp_path):
+    from memory import MemoryStore
+    from shared.transport import free_tcp_endpoint
+
+    db = tmp_path / "m.duckdb"
+    MemoryStore.open(db).close()
+    ep = free_tcp_endpoint()
+    res = cli("query", "SELECT 1 AS one, 'x' AS s", "--db", db, "--connect", ep, "--format", "json")
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.stdout) == [{"one": 1, "s": "x"}]
+    res = cli("query", "SELECT * FROM range(10)", "--db", db, "--connect", ep, "--format", "csv", "--limit", "3")
+    assert res.stdout.splitlines() == ["range", "0", "1", "2"] and "limited to 3 rows" in res.output
+    res = cli("query", "DROP TABLE episodic", "--db", db, "--connect", ep)
+    assert "only read-only SELECT" in str(res.exception)
+    res = cli("query", "SELECT 1; SELECT 2", "--db", db, "--connect", ep)
+    assert "exactly one statement" in str(res.exception)
+    res = cli("query", "SELECT 1", "--db", tmp_path / "none.duckdb", "--connect", ep)
+    assert "no memory file" in str(res.exception)
+
+
+@pytest.mark.parametrize("command", ["coordinator", "submit", "status", "cancel", "list", "query", "demo", "info"])
+def test_help_everywhere(command):
+    res = cli(command, "--help")
+    assert res.exit_code == 0 and "Usage" in res.output
+
+
+def test_status_watch_ends_with_the_campaign(farm, tmp_path):
+    path = tmp_path / "w.yaml"
+    path.write_text("name: watch\nobjects: [ball]\nbudget: {n_init: 3, n_infill: 0, n_final: 1}\nsim: {time_limit_s: 20}\n")
+    cid = cli("submit", path, "--connect", farm.endpoint).output.strip()
+    res = cli("status", cid, "--watch", "--interval", "0.3", "--connect", farm.endpoint)
+    assert res.exit_code == 0 and "done" in res.output and "ball" in res.output
