@@ -75,7 +75,11 @@ class LocalFarm:
     dispatch_config: Any = None
     coordinator_config: CoordinatorConfig = CoordinatorConfig()
     service_kw: dict[str, Any] = field(default_factory=dict)
+    #: open a separate Zenoh router here and let the coordinator connect to it as a client
+    #: (what `farm coordinator --connect` does), instead of the coordinator being the router
+    external_router: bool = False
     endpoint: str = ""
+    router: Any = None
     service: CoordinatorService | None = None
     procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
     workdir: Path | None = None
@@ -90,9 +94,15 @@ class LocalFarm:
             self.db = self.workdir / "farm.duckdb"
         self.endpoint = free_tcp_endpoint()
         try:
+            transport = TransportConfig.router(self.endpoint)
+            if self.external_router:
+                from shared.transport import open_session
+
+                self.router = open_session(transport)
+                transport = TransportConfig.client(self.endpoint)
             self.service = CoordinatorService(
                 str(self.db),
-                TransportConfig.router(self.endpoint),
+                transport,
                 dispatch_config=self.dispatch_config,
                 coordinator_config=self.coordinator_config,
                 **self.service_kw,
@@ -154,6 +164,9 @@ class LocalFarm:
         if self.service is not None:
             self.service.close()
             self.service = None
+        if self.router is not None:
+            self.router.close()
+            self.router = None
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

@@ -652,7 +652,7 @@ class Coordinator:
     def submit(self, text: str, fmt: str = "yaml", filename: str | None = None) -> tuple[str, int]:
         """Validate and queue a campaign; return ``(campaign_id, n_runs)``. Raises ConfigError /
         UnknownObjectError with the offending fields (the loop carries on)."""
-        from memory.records import CampaignRecord, RunRecord
+        from memory.records import CampaignRecord
 
         where = filename or "campaign"
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
@@ -669,18 +669,10 @@ class Coordinator:
                 created_at=datetime.utcfromtimestamp(created),
             )
         )
+        # runs are derived from the stored campaign (expand_runs is deterministic): each is
+        # written when it starts (Started) or finishes, not here, so a large campaign is queued
+        # in one transaction
         specs = expand_runs(campaign, cid)
-        for spec in specs:
-            self.store.put_run(
-                RunRecord(
-                    run_id=spec.run_id,
-                    campaign_id=cid,
-                    object_name=spec.object_name,
-                    condition=spec.condition.value,
-                    seed=spec.bo_seed,
-                    status="pending",
-                )
-            )
         self._remember_objects(campaign)
         cs = self._add_campaign(cid, campaign, created, specs)
         known_done = not any(s.role == "known" for s in specs)
@@ -1011,6 +1003,8 @@ class CoordinatorService:
                 bo_restore=self.bo_restore,
                 config=self.coordinator_config,
             )
+            import coordinator.bo  # noqa: F401 - imported once here, not on the loop at the first submit
+
             self.coordinator.resume()
             for name in keys.CONTROL_NAMES:
                 self._queryables.append(self.session.declare_queryable(keys.control(name), self._on_query(name)))

@@ -173,3 +173,17 @@ def test_status_watch_ends_with_the_campaign(farm, tmp_path):
     cid = cli("submit", path, "--connect", farm.endpoint).output.strip()
     res = cli("status", cid, "--watch", "--interval", "0.3", "--connect", farm.endpoint)
     assert res.exit_code == 0 and "done" in res.output and "ball" in res.output
+
+
+def test_coordinator_behind_an_external_router():
+    """`farm coordinator --connect`: the coordinator is a client of a separate router; workers
+    and the CLI reach it through that router."""
+    with LocalFarm(workers=1, evaluator="trivial", external_router=True) as f:
+        assert f.service.transport.mode.value == "client"
+        f.wait_for_workers(timeout_s=90)
+        with ControlClient(f.endpoint) as c:
+            from shared.protocol_control import SubmitRequest
+
+            cid = c.request(SubmitRequest(text="name: ext\nobjects: [cone]\nbudget: {n_init: 3, n_infill: 1, n_final: 1}\nsim: {time_limit_s: 20}\n")).campaign_id
+        st = wait_done(f.endpoint, cid, 90)
+        assert st.campaigns[0].evaluations == 5 and st.campaigns[0].n_done == 1
