@@ -161,6 +161,7 @@ class FakeDispatcher:
         self.worker = FakeWorker("fake-w1", slots)
         self.fail_next: set[str] = set()  # job ids poisoned on their next run
         self.bad_outcome: set[str] = set()  # job ids whose evaluation FAILS (a FAILED outcome)
+        self.reverse = False  # complete in-flight jobs in reverse order of dispatch
 
     def submit(self, job: Any) -> None:
         self.submitted.append(job)
@@ -191,6 +192,8 @@ class FakeDispatcher:
 
         self._fill()
         n = 0
+        if self.reverse:
+            self.inflight.reverse()
         for job in self.inflight:
             if job.job_id in self.bad_outcome:
                 out = EvalOutcome(status=EvalStatus.FAILED, failure_reason="physics blew up", evaluator="fake")

@@ -246,3 +246,21 @@ def test_real_bo_engine_failed_evaluation_is_reproposed(tmp_path):
     # the infill batch of 2 was asked at once (q = batch_size)
     infill_jobs = [j for j in disp.submitted if 3 <= j.iteration <= 4]
     assert len(infill_jobs) == 2
+
+
+def test_results_do_not_depend_on_slots_or_completion_order(tmp_path):
+    """Real BORun, batch_size 2: 1 slot, 3 slots, and 5 slots completing in reverse order all
+    give the same evaluations and results (asks depend only on tells, never on timing)."""
+    text = "name: det\nobjects: [obj_a, obj_b]\nbudget: {n_init: 4, n_infill: 4, n_final: 2}\nbatch_size: 2\nseed: 9\n"
+    outs = []
+    for i, (slots, rev) in enumerate([(1, False), (3, False), (5, True)]):
+        d = FakeDispatcher(slots=slots)
+        d.reverse = rev
+        c, disp, _ = make_coord(tmp_path, disp=d, db=f"d{i}.duckdb", real_bo=True)
+        cid, _ = c.submit(text)
+        run_until_idle(c, disp, limit_s=120)
+        ev = sorted((e.run_id.split("/", 1)[1], e.iteration, e.seed, e.score, tuple(sorted(e.params.items()))) for e in c.store.evaluations())
+        outs.append((ev, [(r[0].split("/", 1)[1], r[1]) for r in results(c.store)]))
+        c.close()
+    assert outs[0] == outs[1] == outs[2]
+    assert len(outs[0][0]) == 2 * 10
