@@ -328,6 +328,9 @@ class Coordinator:
         self._setup_info: dict[str, _SetupResult] = {}
         self._asking_points = 0
         self._executor = ThreadPoolExecutor(max_workers=config.proposal_threads, thread_name_prefix="bofarm-propose")
+        # set-ups may load PointNet and compute features (seconds): their own thread, so that
+        # they never hold up the asks of running runs
+        self._setup_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-setup")
         self._query_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-query")
         self._order = 0
         self._stopped = threading.Event()
@@ -337,6 +340,7 @@ class Coordinator:
     def close(self) -> None:
         self._stopped.set()
         self._executor.shutdown(wait=True, cancel_futures=True)
+        self._setup_executor.shutdown(wait=True, cancel_futures=True)
         self._query_executor.shutdown(wait=True, cancel_futures=True)
 
     def stop(self) -> None:
@@ -455,7 +459,7 @@ class Coordinator:
                 self._asking_points += cmd.n
                 self._executor.submit(self._do_ask, cmd)
             elif isinstance(cmd, Setup):
-                self._executor.submit(self._do_setup, cmd.spec)
+                self._setup_executor.submit(self._do_setup, cmd.spec)
             elif isinstance(cmd, Record):
                 self._record(m, cmd)
             elif isinstance(cmd, Started):
