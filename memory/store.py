@@ -67,6 +67,8 @@ QUERY_TABLE_FUNCTIONS = frozenset({
     "duckdb_views", "duckdb_columns", "duckdb_constraints", "duckdb_indexes", "duckdb_schemas",
     "duckdb_types", "duckdb_functions",
 })
+#: scalar functions with side effects (sequence advance, session RNG state)
+QUERY_FORBIDDEN_FUNCTIONS = frozenset({"nextval", "setseed"})
 #: schemas a read-only query may name besides the memory's own ``main``
 QUERY_SCHEMAS = frozenset({"", "main", "information_schema", "pg_catalog"})
 
@@ -409,6 +411,13 @@ class MemoryStore:
             inserted = bool(self._conn.execute(
                 f"INSERT INTO episodic ({cols}) VALUES ({marks}) ON CONFLICT DO NOTHING RETURNING 1",
                 values).fetchall())
+            if not inserted:
+                prev = self._conn.execute(
+                    "SELECT score, status FROM episodic WHERE run_id = ? AND iteration = ? AND attempt_id = ?",
+                    [rec.run_id, rec.iteration, rec.attempt_id]).fetchall()
+                if prev and prev[0] != (rec.score, o.status.value):
+                    log.warning("%s: already stored with score %s (%s); the new score %s (%s) is ignored",
+                                what, prev[0][0], prev[0][1], rec.score, o.status.value)
             if inserted and run_state is not None:
                 self._conn.execute(
                     "UPDATE runs SET bo_state = ?, updated_at = ? WHERE run_id = ?",
@@ -687,6 +696,8 @@ class MemoryStore:
         known = {k.lower() for k in self.relations()} | ctes
         for n in nodes:
             kind = n.get("type")
+            if n.get("class") == "FUNCTION" and str(n.get("function_name", "")).lower() in QUERY_FORBIDDEN_FUNCTIONS:
+                raise ReadOnlyQueryError(f"{n['function_name']}() changes state; it is not allowed in a memory query")
             if kind == "TABLE_FUNCTION":
                 name = str((n.get("function") or {}).get("function_name", "?")).lower()
                 if name not in QUERY_TABLE_FUNCTIONS:

@@ -75,6 +75,7 @@ def register(app: typer.Typer) -> None:
         alpha_dvdm: Annotated[float, typer.Option(help="Level of the DvdM uniformity test.")] = 0.15,
         alpha_wilcoxon: Annotated[float, typer.Option(help="Level of the Wilcoxon test.")] = 0.15,
         runs: Annotated[list[str] | None, typer.Option("--run", help="Use only these runs (repeatable).")] = None,
+        condition: Annotated[str | None, typer.Option(help="Use only the runs of this condition.")] = None,
         hard_limit: Annotated[
             list[str] | None,
             typer.Option("--hard-limit", help="Bound extension: NAME=LO:HI hard limit (repeatable)."),
@@ -112,7 +113,7 @@ def register(app: typer.Typer) -> None:
                     base = SearchSpace.from_bounds(its[0].bounds) if its else DEFAULT_SPACE
                     ext = BoundExtension(hard_limits=base.with_bounds(_parse_limits(hard_limit)))
                 result = reduce_bounds_for_object(
-                    mem, object_name, rng=seed, runs=runs, nrepl=nrepl, keep_fraction=keep,
+                    mem, object_name, rng=seed, runs=runs, condition=condition, nrepl=nrepl, keep_fraction=keep,
                     alpha_dvdm=alpha_dvdm, alpha_wilcoxon=alpha_wilcoxon, extension=ext)
                 bounds_id = mem.put_reduced_bounds(result.to_record()) if store else None
         except BofarmError as e:

@@ -295,15 +295,22 @@ def reduce_bounds_for_object(
     *,
     rng: np.random.Generator | int,
     runs: Sequence[str] | None = None,
+    condition: str | None = None,
     **kwargs: Any,
 ) -> BoundsReduction:
     """:func:`reduce_bounds` on the memory's search iterations of ``object_name``.
+
+    ``runs`` restricts to those run ids, ``condition`` to the object's runs of one condition
+    (e.g. ``"default"``: the runs that searched the default bounds).
 
     Reads ``store.search_iterations`` (scored initial + infill rows; failures and final repeats
     excluded), scales each in its run's bounds, and maps back into those bounds; all runs used
     must share one set of bounds (else :class:`MetaLearningError`; pick runs with ``runs=``).
     Does not store the result: ``store.put_reduced_bounds(result.to_record())`` does.
     """
+    if condition is not None:
+        of_condition = [r.run_id for r in store.list_runs(object_name=object_name) if r.condition == condition]
+        runs = [r for r in of_condition if runs is None or r in runs]
     its = store.search_iterations(object_name, runs=runs)
     if not its:
         raise InsufficientDataError(
@@ -316,7 +323,7 @@ def reduce_bounds_for_object(
             by_run.setdefault(it.run_id, it.bounds)
         raise MetaLearningError(
             f"the runs of {object_name!r} used {len(distinct)} different bounds; choose runs that "
-            f"share one set with runs=[...] ({ {k: v for k, v in list(by_run.items())[:4]} })")
+            f"share one set with runs=[...] or condition=... ({ {k: v for k, v in list(by_run.items())[:4]} })")
     space = SearchSpace.from_bounds(its[0].bounds)
     if set(space.names) != set(its[0].params):
         raise MetaLearningError(f"run bounds {list(space.names)} do not name the stored parameters")

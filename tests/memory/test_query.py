@@ -109,3 +109,11 @@ def test_ordinary_queries_pass_the_source_check(filled: Path, sql: str) -> None:
     with MemoryStore.open(filled, read_only=True) as m:
         cols, rows, _ = m.query(sql)
     assert cols and rows
+
+
+def test_stateful_functions_are_refused(filled: Path) -> None:
+    with MemoryStore.open(filled) as m:
+        with pytest.raises(ReadOnlyQueryError, match="nextval"):
+            m.query("SELECT nextval('reduced_bounds_id')")
+        with pytest.raises(ReadOnlyQueryError, match="setseed"):
+            m.query("SELECT setseed(0.5)")

@@ -73,10 +73,14 @@ def test_evaluation_round_trip_and_idempotency(store: MemoryStore) -> None:
     assert data[0][4] == ["delivered", "delivered", "missed", "missed"]
 
 
-def test_duplicate_does_not_touch_run_state(store: MemoryStore) -> None:
+def test_duplicate_does_not_touch_run_state(store: MemoryStore, caplog: pytest.LogCaptureFixture) -> None:
     store.record_evaluation(_eval(), run_state={"v": "first"})
     store.record_evaluation(_eval(), run_state={"v": "second"})
     assert store.get_run("r1").bo_state == {"v": "first"}
+    assert not caplog.records
+    assert store.record_evaluation(_eval(score=75.0)) is False  # a conflicting repeat: kept out, logged
+    assert store.evaluations("r1")[0].score == 50.0
+    assert "new score 75.0 (ok) is ignored" in caplog.text
 
 
 def test_failed_evaluation_stores_null_score_and_reason(store: MemoryStore) -> None:

@@ -214,3 +214,17 @@ def test_from_memory_errors(tmp_path: Path) -> None:
         with pytest.raises(MetaLearningError, match="outside the bounds its run used"):
             reduce_bounds_for_object(m, "src", rng=0, runs=["C2/src/default/0"])
         assert isinstance(run, RunRecord)
+
+
+def test_condition_picks_runs_with_one_set_of_bounds(tmp_path: Path) -> None:
+    with MemoryStore.open(tmp_path / "m.duckdb") as m:
+        ids = fill(m, n_runs=1, conditions=("default", "reduced"))
+        wide = SearchSpace.from_bounds({**DEFAULT_SPACE.bounds(), "p1": (-30.0, 30.0)}).bounds()
+        (rid,) = ids["reduced"]
+        m.put_run(m.get_run(rid).model_copy(update={"bounds": wide}))
+        with pytest.raises(MetaLearningError, match="condition="):
+            reduce_bounds_for_object(m, "src", rng=0)
+        r = reduce_bounds_for_object(m, "src", rng=0, condition="default")
+        assert r.source_runs == tuple(ids["default"]) and r.source_space == DEFAULT_SPACE
+        r = reduce_bounds_for_object(m, "src", rng=0, condition="reduced")
+        assert r.source_runs == (rid,) and r.source_space["p1"].lo == -30.0
