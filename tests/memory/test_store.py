@@ -236,3 +236,25 @@ def test_writer_lock_across_processes_is_a_clear_error(tmp_path: Path) -> None:
     with MemoryStore.open(path, read_only=True) as ro:  # free again
         assert ro.schema_version == CURRENT_VERSION
     assert duckdb  # imported for the child's sake
+
+
+def test_threads_share_one_store(store: MemoryStore) -> None:
+    import threading
+
+    errors: list[BaseException] = []
+
+    def writer(k: int) -> None:
+        try:
+            for i in range(15):
+                store.record_evaluation(_eval(iteration=i, attempt=k), run_state={"k": k, "i": i})
+                store.query("SELECT count(*) FROM episodic")
+        except BaseException as e:  # noqa: BLE001 - collected and re-raised below
+            errors.append(e)
+
+    threads = [threading.Thread(target=writer, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert store.query("SELECT count(*), count(DISTINCT (iteration, attempt_id)) FROM episodic")[1] == [(60, 60)]
