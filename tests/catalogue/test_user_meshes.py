@@ -115,3 +115,16 @@ def test_obj_writer_is_deterministic_and_normalises_negative_zero() -> None:
     assert data == b"# x\nv 0.000000 0.000000 0.000000\nv 1.000000 0.000000 0.000000\nv 0.000000 1.000000 0.000000\nf 1 2 3\n"
     with pytest.raises(MeshError):
         to_obj_bytes(np.zeros((3, 2)), np.array([[0, 1, 2]]))
+
+
+def test_non_manifold_mesh_is_refused(tmp_path: Path) -> None:
+    # Two closed tetrahedra glued along one edge: that edge has four faces.
+    a = np.array([[0, 0, 0], [0.03, 0, 0], [0.015, 0.03, 0], [0.015, 0.01, 0.03]], float)
+    b = a.copy()
+    b[2] = [0.015, -0.03, 0]
+    b[3] = [0.015, -0.01, -0.03]
+    tet = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    mesh = trimesh.Trimesh(np.vstack([a, b]), np.vstack([tet, tet + 4]), process=False)
+    p = _write(mesh, tmp_path / "bowtie.obj")
+    with pytest.raises(MeshError, match=r"not watertight.*[1-9]\d* non-manifold edges"):
+        load_user_mesh(p)
