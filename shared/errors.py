@@ -87,3 +87,7 @@ class ProtocolError(FarmError):
 
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
+
+
+class NoReplyError(TransportError):
+    """A request got no reply: the peer is not running, or access control denied this identity."""
