@@ -1,0 +1,25 @@
+"""The ``netlab`` fixture: a fresh NetLab per test, always torn down; skips with the reason."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from tests.netns.netlab import NetLab, unavailable_reason
+
+
+@pytest.fixture(scope="session")
+def netns_available() -> None:
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(f"network-namespace tests skipped: {reason}")
+
+
+@pytest.fixture()
+def netlab(netns_available: None) -> Iterator[NetLab]:
+    lab = NetLab()
+    try:
+        yield lab
+    finally:
+        lab.close()
