@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, field_validator
 
+from shared import keys
 from shared.errors import ConfigError, NoReplyError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -55,8 +56,14 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger(__name__)
 
-#: A worker id / operator name: one key-expression chunk and a safe certificate CN.
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,62}$")
+#: A worker id / operator name: a ``shared.keys.check_id`` key chunk that also fits a certificate
+#: CN (at most 64 characters, "operator." included).
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,54}$")
+
+#: Liveliness token the coordinator declares while it serves; every farm identity may see it, so
+#: the CLI can tell "coordinator down" from "request denied" (see :func:`probe_coordinator`).
+#: Proposed for ``shared.keys`` (owned by the dispatch area) as ``COORDINATOR_LIVELINESS``.
+COORDINATOR_LIVELINESS = getattr(keys, "COORDINATOR_LIVELINESS", f"{keys.PREFIX}/liveliness/coordinator")
 
 Role = Literal["coordinator", "worker", "operator"]
 IdentifyBy = Literal["cert_common_name", "username"]
@@ -65,7 +72,7 @@ IdentifyBy = Literal["cert_common_name", "username"]
 def _check_name(kind: str, name: str) -> str:
     if not _NAME.match(name):
         raise ConfigError(
-            f"{kind} name {name!r} is not allowed: use 1-63 letters, digits, '-' or '_', "
+            f"{kind} name {name!r} is not allowed: use 1-55 letters, digits, '.', '-' or '_', "
             "starting with a letter or digit (it becomes a key-expression chunk and a certificate CN)"
         )
     return name
@@ -89,21 +96,22 @@ def identity(role: Role, name: str | None = None) -> str:
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class KeyLayout:
-    """Key-expression patterns that access control grants, per FARM_INTERFACE.md.
+    """Key-expression patterns that access control grants, built from :mod:`shared.keys`.
 
     ``{w}`` is replaced by a worker id. Each pattern must *include* every concrete key the farm
     uses for that purpose (Zenoh ACL matches a message only when its key is included in a rule's
     key expression; a wider key such as ``bofarm/v1/worker/**`` never matches a narrower rule, so
-    it is denied).
+    it is denied). ``tests/security/test_security_config.py`` checks the inclusion against the
+    functions of :mod:`shared.keys`.
     """
 
-    prefix: str = "bofarm/v1"
-    worker_jobs: str = "bofarm/v1/worker/{w}/**"          # slot job queryables, replies
-    worker_liveliness: str = "bofarm/v1/liveliness/worker/{w}"
-    coordinator_liveliness: str = "bofarm/v1/liveliness/coordinator"
-    assets: str = "bofarm/v1/asset/*"
-    control: str = "bofarm/v1/control/**"
-    everything: str = "bofarm/v1/**"
+    prefix: str = keys.PREFIX
+    worker_jobs: str = f"{keys.PREFIX}/worker/{{w}}/**"              # keys.worker_slot_jobs / slot_job
+    worker_liveliness: str = f"{keys.PREFIX}/liveliness/worker/{{w}}/**"  # keys.worker_liveliness(w, n)
+    coordinator_liveliness: str = COORDINATOR_LIVELINESS
+    assets: str = keys.ASSETS                                          # keys.asset(sha256)
+    control: tuple[str, ...] = tuple(keys.control(n) for n in keys.CONTROL_NAMES)
+    everything: str = f"{keys.PREFIX}/**"
 
     def for_worker(self, pattern: str, worker_id: str) -> str:
         return pattern.replace("{w}", _check_name("worker", worker_id))
@@ -170,7 +178,7 @@ class AccessControlSettings(_Model):
     def _names(cls, v: tuple[str, ...]) -> tuple[str, ...]:
         for n in v:
             if not _NAME.match(n):
-                raise ValueError(f"{n!r} is not a valid worker/operator name (letters, digits, '-', '_')")
+                raise ValueError(f"{n!r} is not a valid worker/operator name (1-55 letters, digits, '.', '-', '_')")
         if len(set(v)) != len(v):
             raise ValueError(f"duplicate names in {list(v)}")
         return v
@@ -411,7 +419,7 @@ class _Policy:
         self.policies.append({"id": f"policy-{subject_id}", "subjects": [subject_id], "rules": [r.id for r in rules]})
 
 
-def farm_acl_policy(acl: AccessControlSettings, keys: KeyLayout = DEFAULT_KEYS) -> dict[str, Any]:
+def farm_acl_policy(acl: AccessControlSettings, layout: KeyLayout = DEFAULT_KEYS) -> dict[str, Any]:
     """The ``access_control`` section of the router (the coordinator), default deny.
 
     Flows are seen from the router: *ingress* is what a client sends, *egress* what the router
@@ -419,48 +427,48 @@ def farm_acl_policy(acl: AccessControlSettings, keys: KeyLayout = DEFAULT_KEYS) 
 
     - worker ``ID`` (identity ``worker.ID``): declare queryables and send replies on its own job
       keys ``bofarm/v1/worker/ID/**`` and receive queries there; declare its liveliness token
-      ``bofarm/v1/liveliness/worker/ID``; query ``bofarm/v1/asset/*`` and receive the replies;
+      ``bofarm/v1/liveliness/worker/ID/**`` (``keys.worker_liveliness``); query ``bofarm/v1/asset/*`` and receive the replies;
       see the coordinator's liveliness token.
-    - operator ``NAME`` (identity ``operator.NAME``): query ``bofarm/v1/control/**`` and receive
-      the replies; see the coordinator's liveliness token.
+    - operator ``NAME`` (identity ``operator.NAME``): query the control keys ``bofarm/v1/control/{submit,cancel,status,list,query}``
+      and receive the replies; see the coordinator's liveliness token.
     - coordinator identities: every message, both flows, on ``bofarm/v1/**`` (only needed when
       the coordinator is itself a client of a separate router; as the router it is not filtered).
     """
     by = acl.identify_by
     p = _Policy()
     coord_seen = [
-        _Rule("coordinator-liveliness-in", ("ingress",), ("liveliness_query", "declare_liveliness_subscriber"), (keys.coordinator_liveliness,)),
-        _Rule("coordinator-liveliness-out", ("egress",), ("liveliness_token", "reply"), (keys.coordinator_liveliness,)),
+        _Rule("coordinator-liveliness-in", ("ingress",), ("liveliness_query", "declare_liveliness_subscriber"), (layout.coordinator_liveliness,)),
+        _Rule("coordinator-liveliness-out", ("egress",), ("liveliness_token", "reply"), (layout.coordinator_liveliness,)),
     ]
     p.rules.extend(coord_seen)
     seen_by: list[str] = []
     for w in acl.workers:
-        jobs = keys.for_worker(keys.worker_jobs, w)
+        jobs = layout.for_worker(layout.worker_jobs, w)
         sid = f"worker-{w}"
         p.add(sid, [identity("worker", w)], by, [
             _Rule(f"{sid}-serve-in", ("ingress",), ("declare_queryable", "reply"), (jobs,)),
             _Rule(f"{sid}-serve-out", ("egress",), ("query",), (jobs,)),
-            _Rule(f"{sid}-liveliness", ("ingress",), ("liveliness_token",), (keys.for_worker(keys.worker_liveliness, w),)),
+            _Rule(f"{sid}-liveliness", ("ingress",), ("liveliness_token",), (layout.for_worker(layout.worker_liveliness, w),)),
         ])
     if acl.workers:
         sid = "workers"
         p.subjects.append({"id": sid, ("cert_common_names" if by == "cert_common_name" else "usernames"): [identity("worker", w) for w in acl.workers]})
         p.rules.extend([
-            _Rule("assets-in", ("ingress",), ("query",), (keys.assets,)),
-            _Rule("assets-out", ("egress",), ("reply",), (keys.assets,)),
+            _Rule("assets-in", ("ingress",), ("query",), (layout.assets,)),
+            _Rule("assets-out", ("egress",), ("reply",), (layout.assets,)),
         ])
         p.policies.append({"id": "policy-workers-assets", "subjects": [sid], "rules": ["assets-in", "assets-out"]})
         seen_by.append(sid)
     if acl.operators:
         sid = "operators"
         p.add(sid, [identity("operator", o) for o in acl.operators], by, [
-            _Rule("control-in", ("ingress",), ("query",), (keys.control,)),
-            _Rule("control-out", ("egress",), ("reply",), (keys.control,)),
+            _Rule("control-in", ("ingress",), ("query",), layout.control),
+            _Rule("control-out", ("egress",), ("reply",), layout.control),
         ])
         seen_by.append(sid)
     if acl.coordinators:
         p.add("coordinators", list(acl.coordinators), by, [
-            _Rule("coordinator-all", ("ingress", "egress"), ACL_MESSAGES, (keys.everything,)),
+            _Rule("coordinator-all", ("ingress", "egress"), ACL_MESSAGES, (layout.everything,)),
         ])
     # everyone known may see whether the coordinator is alive (lets the CLI tell "down" from "denied")
     p.policies.append({"id": "policy-coordinator-liveliness", "subjects": seen_by, "rules": [r.id for r in coord_seen]})
@@ -519,14 +527,14 @@ def explain_no_reply(
     return f"{head}: {cause}. {todo}"
 
 
-def probe_coordinator(session: zenoh.Session, keys: KeyLayout = DEFAULT_KEYS, timeout_s: float = 1.0) -> bool:
+def probe_coordinator(session: zenoh.Session, layout: KeyLayout = DEFAULT_KEYS, timeout_s: float = 1.0) -> bool:
     """Whether the coordinator's liveliness token is visible from ``session``.
 
     Every farm identity may see it (see :func:`farm_acl_policy`), so ``True`` plus a missing
     reply means "denied", not "down". The coordinator declares the token
     ``KeyLayout.coordinator_liveliness`` while it serves.
     """
-    replies = session.liveliness().get(keys.coordinator_liveliness, timeout=timeout_s)
+    replies = session.liveliness().get(layout.coordinator_liveliness, timeout=timeout_s)
     return any(r.ok is not None for r in replies)
 
 
@@ -537,7 +545,7 @@ def get_or_explain(
     *,
     timeout_s: float = 5.0,
     identity_name: str | None = None,
-    keys: KeyLayout = DEFAULT_KEYS,
+    layout: KeyLayout = DEFAULT_KEYS,
     endpoint: str | None = None,
 ) -> list[bytes]:
     """``session.get(key)``; the payloads of the replies, or :class:`NoReplyError` explained.
@@ -549,7 +557,7 @@ def get_or_explain(
 
     replies = list(session.get(key, payload=payload, timeout=timeout_s))
     if not replies:
-        alive = probe_coordinator(session, keys, timeout_s=min(1.0, timeout_s))
+        alive = probe_coordinator(session, layout, timeout_s=min(1.0, timeout_s))
         raise NoReplyError(
             explain_no_reply(key, identity_name, timeout_s=timeout_s, coordinator_alive=alive, endpoint=endpoint)
         )

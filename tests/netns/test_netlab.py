@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from shared import keys
 from shared.security import create_certificates
 from tests.netns.netlab import NetLab, lab_namespaces_left
 
@@ -71,7 +72,7 @@ def test_tls_client_across_namespaces_lease_and_reconnection(netlab: NetLab, lab
     coord, wk, wk2 = netlab.add_host("coord"), netlab.add_host("w1"), netlab.add_host("w2")
     ep = f"tls/{coord.addr}:{PORT}"
     token = lambda kind, w="w1": (lambda e: e.get("ev") == "token" and e.get("kind") == kind  # noqa: E731
-                                  and e.get("key") == f"bofarm/v1/liveliness/worker/{w}")
+                                  and e.get("key") == keys.worker_liveliness(w, 1))
     router = _zproc(netlab, coord, "router", lab_pki, "--listen", ep)
     assert router.wait_for(lambda e: e.get("ev") == "ready", 20), router.diagnostics()
     client = _zproc(netlab, wk, "client", lab_pki, "--connect", ep, "--worker", "w1")
@@ -87,7 +88,7 @@ def test_tls_client_across_namespaces_lease_and_reconnection(netlab: NetLab, lab
     gone = router.wait_for(token("DELETE"), LEASE_S + 10)
     assert gone, "the router never noticed the silent host\n" + router.diagnostics()
     detect_s = gone["t"] - t_cut
-    w2_lost = [e for e in router.history if e.get("key", "").endswith("/w2") and e.get("kind") == "DELETE"]
+    w2_lost = [e for e in router.history if "/w2/" in e.get("key", "") and e.get("kind") == "DELETE"]
     assert w2_lost == [], f"cutting w1 disturbed w2: {w2_lost}"
     # 2. restore: the client reconnects by itself and re-declares its token
     time.sleep(1.0)

@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+from shared import keys
 from shared.security import DEFAULT_KEYS, AccessControlSettings, SecurityConfig, TlsSettings, identity
 from tests.security.zhelpers import zenoh_config
 
@@ -60,10 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.role == "router":
         keep.append(session.liveliness().declare_token(DEFAULT_KEYS.coordinator_liveliness))
         keep.append(session.liveliness().declare_subscriber(
-            "bofarm/v1/liveliness/worker/*",
+            keys.LIVELINESS_WORKERS,
             lambda s: emit(ev="token", key=str(s.key_expr), kind=str(s.kind).rsplit(".", 1)[-1]), history=True))
     else:
-        keep.append(session.liveliness().declare_token(DEFAULT_KEYS.for_worker(DEFAULT_KEYS.worker_liveliness, a.worker)))
+        keep.append(session.liveliness().declare_token(keys.worker_liveliness(a.worker, 1)))
         keep.append(session.liveliness().declare_subscriber(
             DEFAULT_KEYS.coordinator_liveliness,
             lambda s: emit(ev="coordinator", kind=str(s.kind).rsplit(".", 1)[-1]), history=True))

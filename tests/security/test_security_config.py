@@ -135,11 +135,11 @@ def test_acl_policy_follows_issue_8() -> None:
     assert all(r["permission"] == "allow" for r in acl["rules"])
     assert rules["worker-w1-serve-in"]["key_exprs"] == ["bofarm/v1/worker/w1/**"]
     assert rules["worker-w1-serve-in"]["messages"] == ["declare_queryable", "reply"]
-    assert rules["worker-w2-liveliness"]["key_exprs"] == ["bofarm/v1/liveliness/worker/w2"]
+    assert rules["worker-w2-liveliness"]["key_exprs"] == ["bofarm/v1/liveliness/worker/w2/**"]
     assert rules["assets-in"]["key_exprs"] == ["bofarm/v1/asset/*"]
     assert rules["control-in"] == {
         "id": "control-in", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
-        "key_exprs": ["bofarm/v1/control/**"],
+        "key_exprs": [f"bofarm/v1/control/{n}" for n in ("submit", "cancel", "status", "list", "query")],
     }
     subjects = {s["id"]: s for s in acl["subjects"]}
     assert subjects["worker-w1"]["cert_common_names"] == ["worker.w1"]
@@ -154,6 +154,28 @@ def test_acl_policy_follows_issue_8() -> None:
     assert {"id": "worker-w1", "usernames": ["worker.w1"]} in by_user["subjects"]
     # ids must be unique (zenoh refuses duplicates)
     assert len(rules) == len(acl["rules"]) and len(pol) == len(acl["policies"])
+
+
+def test_acl_patterns_include_every_key_of_shared_keys() -> None:
+    """Contract with shared.keys: each concrete farm key is inside the grant meant for it, and
+    outside the grants of other identities (checked with Zenoh's own inclusion)."""
+    zenoh = pytest.importorskip("zenoh")
+    from shared import keys
+    from shared.security import DEFAULT_KEYS as L
+
+    inc = lambda pat, key: zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(key))  # noqa: E731
+    w1_jobs, w1_live = L.for_worker(L.worker_jobs, "w1"), L.for_worker(L.worker_liveliness, "w1")
+    for key in (keys.slot_job("w1", 0), keys.slot_job("w1", 31), keys.worker_slot_jobs("w1")):
+        assert inc(w1_jobs, key)
+        assert not inc(L.for_worker(L.worker_jobs, "w2"), key)
+    assert inc(w1_live, keys.worker_liveliness("w1", 4))
+    assert not inc(w1_live, keys.worker_liveliness("w10", 4))
+    assert inc(L.assets, keys.asset("ab" * 32))
+    assert [c for c in L.control if c == keys.control("submit")]
+    assert set(L.control) == {keys.control(n) for n in keys.CONTROL_NAMES}
+    # a wider declaration is not inside a worker's grant, so the ACL denies it
+    assert not inc(w1_jobs, f"{keys.PREFIX}/worker/**")
+    assert not inc(w1_live, keys.LIVELINESS_WORKERS)
 
 
 def test_bad_names_are_refused() -> None:

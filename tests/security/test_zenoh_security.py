@@ -12,6 +12,7 @@ import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
+from shared import keys  # noqa: E402
 from shared.errors import NoReplyError  # noqa: E402
 from shared.security import (  # noqa: E402
     DEFAULT_KEYS,
@@ -154,11 +155,11 @@ class Farm:
         self.q_status = self.router.declare_queryable(
             "bofarm/v1/control/status", lambda q: q.reply(q.key_expr, b"status-ok"))
         self.q_asset = self.router.declare_queryable(
-            "bofarm/v1/asset/*", lambda q: q.reply(q.key_expr, b"mesh-bytes"))
+            keys.ASSETS, lambda q: q.reply(q.key_expr, b"mesh-bytes"))
         self.sub = self.router.declare_subscriber("bofarm/v1/control/**", lambda s: self.control_puts.append(str(s.key_expr)))
         self.worker_tokens: list[tuple[str, str]] = []
         self.lsub = self.router.liveliness().declare_subscriber(
-            "bofarm/v1/liveliness/worker/*", lambda s: self.worker_tokens.append((str(s.key_expr), str(s.kind))))
+            keys.LIVELINESS_WORKERS, lambda s: self.worker_tokens.append((str(s.key_expr), str(s.kind))))
         self.clients: list[object] = []
 
     def client(self, sec: SecurityConfig) -> object:
@@ -200,11 +201,11 @@ def test_access_control_by_certificate(mtls_farm: Farm, certs: Certs) -> None:
     w1 = farm.client(client_tls(certs, identity("worker", "w1"), mtls=True))
     op = farm.client(client_tls(certs, identity("operator", "alice"), mtls=True))
     served: list[str] = []
-    own = w1.declare_queryable("bofarm/v1/worker/w1/slot/0/job", lambda q: (served.append(("own", str(q.key_expr))), q.reply(q.key_expr, b"w1-result")))  # type: ignore[attr-defined]
+    own = w1.declare_queryable(keys.worker_slot_jobs("w1"), lambda q: (served.append(("own", str(q.key_expr))), q.reply(q.key_expr, b"w1-result")))  # type: ignore[attr-defined]
     hijack = w1.declare_queryable("bofarm/v1/worker/w2/slot/0/job", lambda q: (served.append(("hijack", str(q.key_expr))), q.reply(q.key_expr, b"stolen")))  # type: ignore[attr-defined]
     wide = w1.declare_queryable("bofarm/v1/worker/**", lambda q: (served.append(("wide", str(q.key_expr))), q.reply(q.key_expr, b"stolen")))  # type: ignore[attr-defined]
-    tok = w1.liveliness().declare_token("bofarm/v1/liveliness/worker/w1")  # type: ignore[attr-defined]
-    fake = w1.liveliness().declare_token("bofarm/v1/liveliness/worker/w2")  # type: ignore[attr-defined]
+    tok = w1.liveliness().declare_token(keys.worker_liveliness("w1", 2))  # type: ignore[attr-defined]
+    fake = w1.liveliness().declare_token(keys.worker_liveliness("w2", 8))  # type: ignore[attr-defined]
 
     # operator: control keys work
     assert eventually(lambda: replies(op, "bofarm/v1/control/status")) == [b"status-ok"]
@@ -213,8 +214,8 @@ def test_access_control_by_certificate(mtls_farm: Farm, certs: Certs) -> None:
     w1.put("bofarm/v1/control/submit", b"{}")  # type: ignore[attr-defined]
     op.put("bofarm/v1/control/submit", b"{}")  # type: ignore[attr-defined]  # no put grant for operators either
     # worker: assets can be fetched, operators have no asset grant
-    assert replies(w1, "bofarm/v1/asset/abc123") == [b"mesh-bytes"]
-    assert replies(op, "bofarm/v1/asset/abc123") == []
+    assert replies(w1, keys.asset("ab" * 32)) == [b"mesh-bytes"]
+    assert replies(op, keys.asset("ab" * 32)) == []
     # coordinator -> worker job keys: w1 answers its own job, nobody answers w2's
     assert eventually(lambda: replies(farm.router, "bofarm/v1/worker/w1/slot/0/job")) == [b"w1-result"]
     assert replies(farm.router, "bofarm/v1/worker/w2/slot/0/job") == []
@@ -223,12 +224,12 @@ def test_access_control_by_certificate(mtls_farm: Farm, certs: Certs) -> None:
     # liveliness: own token seen, forged one not
     assert eventually(lambda: farm.worker_tokens)
     time.sleep(0.2)
-    assert [k for k, _ in farm.worker_tokens] == ["bofarm/v1/liveliness/worker/w1"]
+    assert [k for k, _ in farm.worker_tokens] == [keys.worker_liveliness("w1", 2)]
     assert farm.control_puts == []
     # the declarations of w2's key and of the wider key were dropped by the router: no query for
     # w2's job ever reached w1 (w1's own queries also hit its local wide queryable, that is fine)
     assert [k for _, k in served if "/w2/" in k] == []
-    assert ("own", "bofarm/v1/worker/w1/slot/0/job") in served
+    assert ("own", keys.slot_job("w1", 0)) in served
     for x in (own, hijack, wide, tok, fake):
         x.undeclare()
 
@@ -275,7 +276,7 @@ def test_access_control_by_username_over_tls(certs: Certs, tmp_path: Path) -> No
         op = farm.client(cl("operator.alice", "pw-alice"))
         assert eventually(lambda: replies(op, "bofarm/v1/control/status")) == [b"status-ok"]
         assert replies(w1, "bofarm/v1/control/status") == []
-        assert replies(w1, "bofarm/v1/asset/x") == [b"mesh-bytes"]
+        assert replies(w1, keys.asset("cd" * 32)) == [b"mesh-bytes"]
     finally:
         farm.close()
 
@@ -305,3 +306,37 @@ def _drop_nulls(x: object) -> object:
     if isinstance(x, list):
         return [_drop_nulls(v) for v in x]
     return x
+
+
+def test_merge_point_with_shared_transport(certs: Certs) -> None:
+    """The two-line change proposed for shared/transport.py (docs/security.md), applied in a
+    subclass: the real TransportConfig + SecurityConfig open a mutual-TLS router and client."""
+    from typing import Any
+
+    from shared.transport import TransportConfig, open_session
+
+    class SecureTransportConfig(TransportConfig):
+        security: SecurityConfig = SecurityConfig()  # line 1
+
+        def to_json5(self) -> dict[str, Any]:
+            out = super().to_json5()
+            out.update(self.security.to_json5(self.mode, self.listen, self.connect))  # line 2
+            return out
+
+    ep = tls_ep()
+    r = open_session(SecureTransportConfig.router(ep, security=router_tls(certs, mtls=True, access_control=ACL)))
+    try:
+        op = open_session(SecureTransportConfig.client(
+            ep, security=client_tls(certs, identity("operator", "alice"), mtls=True), connect_timeout_s=2.0))
+        try:
+            q = r.declare_queryable(keys.control("status"), lambda query: query.reply(query.key_expr, b"ok"))
+            assert eventually(lambda: replies(op, keys.control("status"))) == [b"ok"]
+            q.undeclare()
+        finally:
+            op.close()
+        from shared.errors import TransportError
+
+        with pytest.raises(TransportError, match="could not open"):  # no client certificate
+            open_session(SecureTransportConfig.client(ep, security=client_tls(certs), connect_timeout_s=1.0))
+    finally:
+        r.close()
