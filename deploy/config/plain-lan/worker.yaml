@@ -1,0 +1,4 @@
+transport:
+  mode: client
+  connect: [tcp/coord.lan:7447]
+security: {}
