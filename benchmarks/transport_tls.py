@@ -6,8 +6,9 @@ a 2 KiB reply (about an EvalRequest / EvalOutcome). Also times opening a client 
 
     nice -n 10 /tmp/venv/bin/python benchmarks/transport_tls.py [--n 2000]
 
-Prints, per setup, the median and p99 round trip (ms) and the session-open time; ratios are
-against plain TCP measured in the same run.
+Prints, per setup, the median and p99 round trip (ms) for small and large replies and the
+session-open time; ratios are against plain TCP measured in the same run, with the setups
+interleaved in rounds so that load from other processes hits them alike.
 """
 
 from __future__ import annotations
@@ -45,57 +46,83 @@ def setups(pki: Path) -> dict[str, tuple[str, SecurityConfig | None, SecurityCon
     }
 
 
-def bench(proto: str, rsec: SecurityConfig | None, csec: SecurityConfig | None, n: int) -> dict[str, float]:
-    ep = f"{proto}/127.0.0.1:{free_port()}"
-    key = "bofarm/v1/control/status"
-    reply = b"r" * 2048
-    router = open_router(ep, rsec)
-    q = router.declare_queryable(key, lambda query: query.reply(query.key_expr, reply))
-    try:
-        opens = []
+class Pair:
+    """A router serving two control queryables (2 KiB and 256 KiB replies, like `farm status` and
+    `farm query`) and an operator client connected to it."""
+
+    SMALL, LARGE = "bofarm/v1/control/status", "bofarm/v1/control/query"  # operator-allowed keys
+
+    def __init__(self, proto: str, rsec: SecurityConfig | None, csec: SecurityConfig | None) -> None:
+        ep = f"{proto}/127.0.0.1:{free_port()}"
+        self.router = open_router(ep, rsec)
+        self.qs = [
+            self.router.declare_queryable(self.SMALL, lambda q: q.reply(q.key_expr, b"r" * 2048)),
+            self.router.declare_queryable(self.LARGE, lambda q: q.reply(q.key_expr, b"m" * 262144)),
+        ]
+        self.opens = []
         for _ in range(5):
             t = time.perf_counter()
             c = open_client(ep, csec)
-            opens.append(time.perf_counter() - t)
+            self.opens.append(time.perf_counter() - t)
             c.close()
-        client = open_client(ep, csec)
-        try:
-            req = b"q" * 300
-            for _ in range(50):  # warm-up (and wait for the queryable declaration)
-                list(client.get(key, payload=req, timeout=2.0))
-            rtt = []
-            for _ in range(n):
-                t = time.perf_counter()
-                got = [r for r in client.get(key, payload=req, timeout=2.0) if r.ok]
-                rtt.append(time.perf_counter() - t)
-                if len(got) != 1:
-                    raise RuntimeError(f"{proto}: expected one reply, got {len(got)}")
-        finally:
-            client.close()
-    finally:
-        q.undeclare()
-        router.close()
-    rtt.sort()
-    return {
-        "median_ms": 1e3 * statistics.median(rtt),
-        "p99_ms": 1e3 * rtt[int(0.99 * (len(rtt) - 1))],
-        "open_ms": 1e3 * statistics.median(opens),
-    }
+        self.client = open_client(ep, csec)
+        self.rtt: dict[str, list[float]] = {self.SMALL: [], self.LARGE: []}
+        for _ in range(50):  # warm-up (and wait for the queryable declarations)
+            self.once(self.SMALL, record=False)
+
+    def once(self, key: str, record: bool = True) -> None:
+        t = time.perf_counter()
+        got = [r for r in self.client.get(key, payload=b"q" * 300, timeout=2.0) if r.ok]
+        dt = time.perf_counter() - t
+        if record:
+            if len(got) != 1:
+                raise RuntimeError(f"{key}: expected one reply, got {len(got)}")
+            self.rtt[key].append(dt)
+
+    def close(self) -> None:
+        self.client.close()
+        for q in self.qs:
+            q.undeclare()
+        self.router.close()
+
+
+def stats(xs: list[float]) -> tuple[float, float]:
+    xs = sorted(xs)
+    return 1e3 * statistics.median(xs), 1e3 * xs[int(0.99 * (len(xs) - 1))]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=2000, help="round trips per setup")
+    ap.add_argument("--n", type=int, default=2000, help="small round trips per setup")
+    ap.add_argument("--rounds", type=int, default=20, help="interleaved rounds (setups alternate, so load hits all alike)")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         pki = Path(tmp)
         create_certificates(pki, coordinator_hosts=["127.0.0.1"], workers=["w1"], operators=["alice"])
-        results = {name: bench(proto, r, c, a.n) for name, (proto, r, c) in setups(pki).items()}
-    base = results["tcp"]
-    print(f"get/reply round trip on loopback, {a.n} requests each (300 B request, 2 KiB reply)")
-    print(f"{'setup':10} {'median ms':>10} {'p99 ms':>8} {'x tcp':>6} {'open ms':>8}")
-    for name, r in results.items():
-        print(f"{name:10} {r['median_ms']:10.3f} {r['p99_ms']:8.3f} {r['median_ms'] / base['median_ms']:6.2f} {r['open_ms']:8.1f}")
+        pairs = {name: Pair(proto, r, c) for name, (proto, r, c) in setups(pki).items()}
+        try:
+            per_round = max(1, a.n // a.rounds)
+            for _ in range(a.rounds):
+                for p in pairs.values():
+                    for _ in range(per_round):
+                        p.once(Pair.SMALL)
+                    for _ in range(max(1, per_round // 20)):
+                        p.once(Pair.LARGE)
+        finally:
+            for p in pairs.values():
+                p.close()
+    base_small = stats(pairs["tcp"].rtt[Pair.SMALL])[0]
+    base_large = stats(pairs["tcp"].rtt[Pair.LARGE])[0]
+    n_small, n_large = len(pairs["tcp"].rtt[Pair.SMALL]), len(pairs["tcp"].rtt[Pair.LARGE])
+    print(f"get/reply round trip on loopback, setups interleaved over {a.rounds} rounds")
+    print(f"small: 300 B request, 2 KiB reply, {n_small} each; large: 256 KiB reply, {n_large} each")
+    print(f"{'setup':10} {'small med':>9} {'p99':>7} {'x tcp':>6} {'large med':>9} {'p99':>7} {'x tcp':>6} {'open ms':>8}")
+    for name, p in pairs.items():
+        sm, sp = stats(p.rtt[Pair.SMALL])
+        lm, lp = stats(p.rtt[Pair.LARGE])
+        print(f"{name:10} {sm:9.3f} {sp:7.3f} {sm / base_small:6.2f} {lm:9.3f} {lp:7.3f} {lm / base_large:6.2f} "
+              f"{1e3 * statistics.median(p.opens):8.1f}")
+    print("(times in ms)")
 
 
 if __name__ == "__main__":
