@@ -78,3 +78,19 @@ def open_client(endpoint: str, security: SecurityConfig | None = None, **kw: Any
     import zenoh
 
     return zenoh.open(zenoh_config("client", (), [endpoint], security, **kw))
+
+
+def secure_transport_class() -> type:
+    """``shared.transport.TransportConfig`` plus the proposed ``security`` field: the two-line
+    merge of docs/security.md, applied in a subclass until shared/transport.py has it."""
+    from shared.transport import TransportConfig
+
+    class SecureTransportConfig(TransportConfig):
+        security: SecurityConfig = SecurityConfig()
+
+        def to_json5(self) -> dict[str, Any]:
+            out = super().to_json5()
+            out.update(self.security.to_json5(self.mode, self.listen, self.connect))
+            return out
+
+    return SecureTransportConfig
