@@ -111,3 +111,32 @@ def test_tls_client_across_namespaces_lease_and_reconnection(netlab: NetLab, lab
           f"rejoined {restart_s:.2f} s after the coordinator restarted (retry 0.5 s)")
     assert detect_s <= LEASE_S + 1.5  # default target: <= 5 s with the default 3 s test lease
     assert restart_s <= 3.0
+
+
+def test_teardown_after_a_failure_inside_the_lab(netns_available: None) -> None:
+    """A test body that raises mid-way (a process running, a link cut) leaves nothing behind."""
+    lab = NetLab()
+    tag = lab.tag
+    proc = None
+    with pytest.raises(RuntimeError, match="boom"):
+        try:
+            a = lab.add_host("a")
+            lab.add_host("b")
+            proc = lab.spawn(a, [sys.executable, "-c", "import time; time.sleep(600)"], name="sleeper")
+            lab.cut(a)
+            raise RuntimeError("boom")
+        finally:
+            lab.close()
+    assert lab_namespaces_left(tag) == []
+    assert proc is not None and proc.popen.poll() is not None
+    lab.close()  # idempotent
+
+
+def test_unavailable_reason_when_not_root(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tests.netns import netlab
+
+    monkeypatch.setattr(netlab.os, "geteuid", lambda: 1000)
+    reason = netlab.unavailable_reason()
+    assert reason is not None and ("root" in reason or "not installed" in reason or "Linux" in reason)
+    monkeypatch.setattr(netlab.shutil, "which", lambda name: None)
+    assert "not installed" in (netlab.unavailable_reason() or "") or "Linux" in (netlab.unavailable_reason() or "")
