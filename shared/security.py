@@ -239,16 +239,16 @@ class SecurityConfig(_Model):
         out: dict[str, Any] = {}
         self._check_endpoints(listen, connect)
         if self.tls is not None:
-            out.update(self._tls_entries(mode, listens, bool(connect)))
+            out.update(self._tls_entries(self.tls, mode, listens, bool(connect)))
         if self.auth is not None:
-            out.update(self._auth_entries(mode, listens, bool(connect)))
+            out.update(self._auth_entries(self.auth, mode, listens, bool(connect)))
         if self.access_control is not None:
             if mode == "client":
                 raise ConfigError(
                     "access control is enforced by the router (the coordinator); a client ignores "
                     "it. Remove `access_control` from this worker/CLI configuration."
                 )
-            self._check_acl_identities(listens)
+            self._check_acl_identities(self.access_control, listens)
             out["access_control"] = farm_acl_policy(self.access_control)
         return out
 
@@ -290,7 +290,8 @@ class SecurityConfig(_Model):
     def _file(self, what: str, path: Path, secret: bool = False) -> str:
         p = Path(path)
         if not p.is_file():
-            raise ConfigError(f"{what} {p} does not exist (or is not a file); create it with `farm certs create`")
+            hint = "create it with `farm certs create`" if "TLS" in what else "create it (see docs/security.md)"
+            raise ConfigError(f"{what} {p} does not exist (or is not a file): {hint}")
         if secret and self.check_permissions and p.stat().st_mode & stat.S_IROTH:
             raise ConfigError(
                 f"{what} {p} is readable by every user: run `chmod o-rwx {p}` "
@@ -298,9 +299,7 @@ class SecurityConfig(_Model):
             )
         return str(p.resolve())
 
-    def _tls_entries(self, mode: str, listens: bool, connects: bool) -> dict[str, Any]:
-        t = self.tls
-        assert t is not None  # noqa: S101 - internal invariant, checked by the caller
+    def _tls_entries(self, t: TlsSettings, mode: str, listens: bool, connects: bool) -> dict[str, Any]:
         out: dict[str, Any] = {
             "transport/link/tls/root_ca_certificate": self._file("TLS CA certificate", t.root_ca),
             "transport/link/tls/enable_mtls": t.mtls,
@@ -333,9 +332,7 @@ class SecurityConfig(_Model):
             out["transport/link/protocols"] = ["tls", "quic"]
         return out
 
-    def _auth_entries(self, mode: str, listens: bool, connects: bool) -> dict[str, Any]:
-        a = self.auth
-        assert a is not None  # noqa: S101 - internal invariant, checked by the caller
+    def _auth_entries(self, a: PasswordAuth, mode: str, listens: bool, connects: bool) -> dict[str, Any]:
         out: dict[str, Any] = {}
         if listens:
             if a.dictionary_file is None:
@@ -365,9 +362,7 @@ class SecurityConfig(_Model):
             out["transport/auth/usrpwd/password"] = password
         return out
 
-    def _check_acl_identities(self, listens: bool) -> None:
-        acl = self.access_control
-        assert acl is not None  # noqa: S101 - internal invariant
+    def _check_acl_identities(self, acl: AccessControlSettings, listens: bool) -> None:
         if not listens:
             raise ConfigError(
                 "access control only makes sense on the process clients connect to (the "
