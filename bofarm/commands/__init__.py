@@ -1,9 +1,26 @@
 """CLI command modules, one per area. Each exposes ``register(app)``.
 
-A module adds its commands (or a sub-app) to the root Typer app. Keep imports of heavy
-libraries (torch, duckdb, pybullet, zenoh) inside the command functions.
+Every module of this package is registered, in alphabetical order, so adding an area means
+adding a module here and nothing else. A module adds its commands (or a sub-app) to the root
+Typer app and keeps imports of heavy libraries (torch, duckdb, pybullet, zenoh) inside the
+command functions.
 """
 
-from bofarm.commands import bo, farm, memory, security, sim, worker
+from __future__ import annotations
 
-REGISTRARS = [farm.register, sim.register, memory.register, bo.register, worker.register, security.register]
+import importlib
+import pkgutil
+from collections.abc import Callable
+
+import typer
+
+
+def _registrars() -> list[Callable[[typer.Typer], None]]:
+    out = []
+    for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"{__name__}.{info.name}")
+        out.append(module.register)
+    return out
+
+
+REGISTRARS = _registrars()
