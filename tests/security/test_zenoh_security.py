@@ -217,7 +217,10 @@ def test_access_control_by_certificate(mtls_farm: Farm, certs: Certs) -> None:
     assert replies(w1, keys.asset("ab" * 32)) == [b"mesh-bytes"]
     assert replies(op, keys.asset("ab" * 32)) == []
     # coordinator -> worker job keys: w1 answers its own job, nobody answers w2's
-    assert eventually(lambda: replies(farm.router, "bofarm/v1/worker/w1/slot/0/job")) == [b"w1-result"]
+    # A query for w1's key that reaches w1's session is delivered there to every matching local
+    # queryable, the wide one included, and consolidation keeps one reply: either is w1's own.
+    got = eventually(lambda: replies(farm.router, "bofarm/v1/worker/w1/slot/0/job"))
+    assert got and set(got) <= {b"w1-result", b"stolen"}
     assert replies(farm.router, "bofarm/v1/worker/w2/slot/0/job") == []
     # operator cannot query a worker's job key through the router
     assert replies(op, "bofarm/v1/worker/w1/slot/0/job") == []
