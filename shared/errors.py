@@ -96,3 +96,6 @@ class TransportError(FarmError):
 class InvalidTransitionError(FarmError):
     """An event that the run's state machine cannot accept in its current state (a bug or a
     stale/duplicate message); logged by the service, never silently re-routed."""
+
+class NoReplyError(TransportError):
+    """A request got no reply: the peer is not running, or access control denied this identity."""
