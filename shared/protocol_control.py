@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.errors import ProtocolError, TransportError
+from shared.errors import NoReplyError, ProtocolError, TransportError
 from shared.protocol import Message, decode, register
 
 #: Largest control payload the coordinator accepts (a campaign file, an SQL string).
@@ -233,7 +233,7 @@ class ControlClient:
         self._session: Any = None
 
     def _no_answer(self, detail: str = "") -> TransportError:
-        return TransportError(
+        return NoReplyError(
             f"no coordinator answered on {self.connect}: is it running (`farm coordinator`)? "
             f"is the address right? is access denied?{(' (' + detail + ')') if detail else ''}"
         )
