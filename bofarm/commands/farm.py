@@ -518,6 +518,7 @@ def register(app: typer.Typer) -> None:
                         time.sleep(0.5)
                         reply = client.request(req)
                         live.update(render_status(reply))
+                console.print()
                 res = client.request(
                     QueryRequest(
                         sql=(
