@@ -143,12 +143,22 @@ class PyBulletEvaluator:
         if evaluate is None:
             raise EvaluationError("worker.sim.evaluate is not available in this installation")
         obj = ctx.obj if ctx.obj is not None else _catalogue_object(ctx.request.object_name)
-        if ctx.mesh_file is None:
-            raise EvaluationError(
-                f"object {ctx.request.object_name!r}: the job names no mesh asset (object_hash), "
-                "so the simulator has no geometry"
-            )
-        return evaluate(ctx.request, obj, ctx.mesh_file)
+        mesh = ctx.mesh_file if ctx.mesh_file is not None else _catalogue_mesh(ctx.request.object_name)
+        return evaluate(ctx.request, obj, mesh)
+
+
+def _catalogue_mesh(name: str) -> Path:
+    """A built-in object's mesh generated locally (the job named no asset to fetch)."""
+    try:
+        catalogue = importlib.import_module("shared.catalogue")
+    except ImportError as e:
+        raise EvaluationError(
+            f"object {name!r}: the job names no mesh asset (object_hash) and the built-in catalogue "
+            "is not installed, so the simulator has no geometry"
+        ) from e
+    from worker.assets import default_cache_dir
+
+    return Path(catalogue.write_mesh(name, default_cache_dir().parent / "catalogue"))
 
 
 def _catalogue_object(name: str) -> ObjectSpec:

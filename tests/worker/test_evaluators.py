@@ -157,11 +157,12 @@ def test_bad_specs_are_config_errors(spec: str, msg: str) -> None:
         load_evaluator(spec)
 
 
-def test_pybullet_evaluator_without_mesh_fails_clearly() -> None:
-    """The PyBullet evaluator imports worker.sim lazily; with no mesh asset it fails as data."""
-    out = run_evaluation(load_evaluator("pybullet"), ctx())
+def test_pybullet_evaluator_unknown_object_fails_clearly() -> None:
+    """The PyBullet evaluator imports worker.sim lazily; an object neither sent nor in the
+    catalogue is a FAILED outcome saying so (a failed evaluation is data)."""
+    out = run_evaluation(load_evaluator("pybullet"), ctx())  # object "box" is not in the catalogue
     assert out.status is EvalStatus.FAILED
-    assert out.failure_reason and ("mesh" in out.failure_reason or "not available" in out.failure_reason)
+    assert out.failure_reason and "unknown object 'box'" in out.failure_reason
     assert isinstance(out, EvalOutcome)
 
 
