@@ -14,6 +14,8 @@ The coordinator side is this process: a Zenoh router session owning a real
   own wall time (reported by the slot process). Median and p99.
 - ``throughput``: the same 3 workers (``--slots`` each), ``--jobs`` submitted at once; jobs/s,
   and CPU milliseconds per job in the coordinator and in the workers (parents + slot processes).
+- ``failover``: SIGKILL of a worker -> ``WorkerLost`` latency; coordinator router closed and
+  reopened on the same endpoint -> the worker's slots are back (connect retry 0.5 s).
 - ``capacity``: ``--jobs`` (>= 1000) jobs of distinct runs queued at once onto >= 100 slots
   served by *synthetic* worker processes (one Zenoh session each, replying after ``--eval-ms``
   from a timer thread instead of running slot processes — a 100-process worker fleet does not
@@ -208,6 +210,48 @@ def bench_throughput(args: argparse.Namespace) -> dict[str, float]:
         c.close()
 
 
+# --- failure detection --------------------------------------------------------------------------
+def bench_failover(args: argparse.Namespace) -> dict[str, float]:
+    """SIGKILL -> WorkerLost latency, and coordinator restart -> worker rejoin time."""
+    import signal
+
+    from coordinator.dispatch import WorkerLost
+
+    kill_ms, rejoin_ms = [], []
+    for trial in range(args.trials):
+        c = Coordinator()
+        try:
+            real_workers(c, 1, 1)
+            t0 = time.perf_counter()
+            c.procs[0].send_signal(signal.SIGKILL)
+            while True:
+                ev = c.dispatcher.events.get(timeout=30)
+                if isinstance(ev, WorkerLost):
+                    kill_ms.append((time.perf_counter() - t0) * 1e3)
+                    break
+            c.procs = []
+            # restart: a worker connected to a coordinator that goes away and comes back
+            real_workers(c, 1, 1)
+            c.dispatcher.close()
+            c.session.close()
+            time.sleep(0.3)
+            t0 = time.perf_counter()
+            c.session = open_session(TransportConfig.router(c.endpoint))
+            c.dispatcher = Dispatcher(c.session, DispatchConfig())
+            c.dispatcher.start()
+            while c.dispatcher.free_slots() < 1:
+                time.sleep(0.002)
+            rejoin_ms.append((time.perf_counter() - t0) * 1e3)
+        finally:
+            c.close()
+    res = {"kill_detect_median_ms": statistics.median(kill_ms), "kill_detect_max_ms": max(kill_ms),
+           "rejoin_median_ms": statistics.median(rejoin_ms), "rejoin_max_ms": max(rejoin_ms)}
+    print(f"failover ({args.trials} trials)")
+    print(f"  SIGKILL -> WorkerLost         : median {res['kill_detect_median_ms']:.1f} ms, max {res['kill_detect_max_ms']:.1f} ms")
+    print(f"  coordinator restart -> rejoin : median {res['rejoin_median_ms']:.0f} ms, max {res['rejoin_max_ms']:.0f} ms")
+    return res
+
+
 # --- capacity with synthetic workers ---------------------------------------------------------
 def synthetic_worker(endpoint: str, worker_id: str, slots: int, eval_ms: float) -> None:
     """A worker process without slot processes: replies after eval_ms from one timer thread."""
@@ -313,7 +357,8 @@ def main() -> None:
         synthetic_worker(ep, wid, slots, eval_ms)
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("which", nargs="*", default=["latency", "throughput", "capacity"])
+    ap.add_argument("which", nargs="*", default=["latency", "throughput", "capacity", "failover"])
+    ap.add_argument("--trials", type=int, default=5, help="failover trials")
     ap.add_argument("--latency-jobs", type=int, default=1000)
     ap.add_argument("--jobs", type=int, default=None, help="jobs per throughput round / capacity run")
     ap.add_argument("--slots", type=int, default=2, help="slots per real worker (throughput)")
@@ -331,6 +376,8 @@ def main() -> None:
                 args.jobs = 3000
             bench_throughput(args)
             args.jobs = None
+        elif w == "failover":
+            bench_failover(args)
         elif w == "capacity":
             if args.jobs is None:
                 args.jobs = 2000
