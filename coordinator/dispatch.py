@@ -163,19 +163,22 @@ class DispatchConfig:
     is poisoned. ``late_reply_grace_s``: each get's timeout is ``timeout_s + late_reply_grace_s``,
     so a late reply within the grace is seen (and rejected as superseded) rather than vanishing;
     the slot stays blocked until its get ends. ``handback_backoff_s``: a slot that handed a job
-    back (busy, shutting down) gets no job for this long. ``finished_memory``: how many finished
+    back (busy, shutting down) gets no job for this long. ``suspect_backoff_s``: a worker whose get
+    ended with no reply at all gets no job for this long (its liveliness DELETE is probably on the
+    way; without the pause a retry would burn an attempt on a dead worker). ``finished_memory``: how many finished
     job ids are remembered to tell a duplicate from an unknown job.
     """
 
     max_attempts: int = 3
     late_reply_grace_s: float = 10.0
     handback_backoff_s: float = 0.5
+    suspect_backoff_s: float = 0.5
     finished_memory: int = 100_000
 
     def __post_init__(self) -> None:
         if self.max_attempts < 1:
             raise FarmError("DispatchConfig.max_attempts must be >= 1")
-        if self.late_reply_grace_s < 0 or self.handback_backoff_s < 0:
+        if self.late_reply_grace_s < 0 or self.handback_backoff_s < 0 or self.suspect_backoff_s < 0:
             raise FarmError("DispatchConfig grace/backoff must be >= 0 seconds")
 
 
@@ -228,6 +231,7 @@ class _Worker:
     failures: int = 0
     rejected: int = 0
     last_seen: float = field(default_factory=time.time)
+    suspect_until: float = 0.0  # monotonic; no dispatch before (a get ended without any reply)
 
 
 _STOP = ("stop",)
@@ -299,6 +303,8 @@ class Dispatcher:
         """
         if not isinstance(job, JobSpec):
             raise FarmError(f"submit() takes a JobSpec, got {type(job).__name__}")
+        if self._closed or self._thread is None:
+            raise FarmError("submit() on a dispatcher that is not running: call start() first (and not after close())")
         with self._ids_lock:
             if job.job_id in self._active_ids:
                 raise FarmError(f"job {job.job_id!r} is already queued or running; job ids must be unique")
@@ -390,8 +396,11 @@ class Dispatcher:
                         item = self._inbox.get_nowait()
                     except queue.Empty:
                         item = None
-                self._timers()
-                self._pump()
+                try:
+                    self._timers()
+                    self._pump()
+                except Exception:  # a bug must not kill the dispatch thread
+                    log.exception("dispatcher: error in timers/pump")
 
     def _next_timer(self) -> float | None:
         deadlines = []
@@ -580,6 +589,9 @@ class Dispatcher:
         if s is not None and s.job == (job_id, attempt):
             if s.reject_reason:
                 reason = f"invalid reply ({s.reject_reason})"
+            elif not s.valid_reply:
+                w = self._workers[worker_id]
+                w.suspect_until = time.monotonic() + self.config.suspect_backoff_s
             s.get_open = False
             s.job = None
             s.valid_reply = False
@@ -648,6 +660,9 @@ class Dispatcher:
                 continue
             s = w.slots[i]
             if s.get_open:
+                continue
+            if w.suspect_until > time.monotonic():
+                heapq.heappush(self._backoff, (w.suspect_until, worker_id, gen, i))
                 continue
             return w, s
         return None

@@ -140,14 +140,14 @@ def test_malformed_and_invalid_results_are_rejected_while_others_carry_on(farm: 
     rogue = Rogue(farm.endpoint, [a for a, _ in SCRIPT] + [twice, hand_back])
     try:
         farm.wait_joined("rogue")
-        farm.start_worker("w1", 1, "trivial:0.02")
+        farm.start_worker("w1", 1, "trivial:0.1")
         farm.wait_joined("w1")
-        jobs = [make_job(i, time_limit_s=1.0, timeout_s=3.0) for i in range(8)]
+        jobs = [make_job(i, time_limit_s=1.0, timeout_s=3.0) for i in range(20)]
         for j in jobs:
             farm.dispatcher.submit(j)
         farm.wait_for(lambda: rogue.handled >= len(SCRIPT) + 2, 30, "the rogue to play its script")
         rogue.leave()  # from now on only the real worker gets jobs
-        farm.events_until(n_done(8), timeout=30)
+        farm.events_until(n_done(20), timeout=30)
         farm.drain_events(0.5)
     finally:
         rogue.close()
@@ -171,7 +171,7 @@ def test_malformed_and_invalid_results_are_rejected_while_others_carry_on(farm: 
         if e.worker_id == "w1":
             assert e.outcome.evaluator == "trivial"
     st = farm.dispatcher.stats()
-    assert st.rejected == len(rejected) and st.done == 8 and st.handed_back >= 1
+    assert st.rejected == len(rejected) and st.done == 20 and st.handed_back >= 1
 
 
 def test_attempts_are_bounded_then_poisoned(farm: Farm, tmp_path: Path) -> None:

@@ -165,3 +165,23 @@ def test_command_evaluator_end_to_end(farm: Farm, tmp_path: Path) -> None:
     got = {e.job_id: e.outcome for e in of(farm.seen, JobDone)}
     assert {k: v.score for k, v in got.items()} == {f"r/{i}": 5.0 * i + i for i in range(4)}
     assert all(v.evaluator == "command" and v.status is EvalStatus.OK for v in got.values())
+
+
+def test_farm_worker_cli_errors_are_one_line_and_exit_2() -> None:
+    import subprocess
+    import sys
+
+    from shared.transport import free_tcp_endpoint
+
+    root = Path(__file__).resolve().parents[2]
+    bad = subprocess.run(
+        [sys.executable, "-m", "bofarm", "worker", "--connect", "tcp/127.0.0.1:1", "--evaluator", "ray"],
+        cwd=root, capture_output=True, text=True, timeout=60,
+    )
+    assert bad.returncode == 2 and "unknown evaluator 'ray'" in bad.stderr
+    down = subprocess.run(
+        [sys.executable, "-m", "bofarm", "worker", "--connect", free_tcp_endpoint(), "--evaluator", "trivial",
+         "--connect-timeout-s", "0.5"],
+        cwd=root, capture_output=True, text=True, timeout=60,
+    )
+    assert down.returncode == 2 and "coordinator is running" in down.stderr.replace("\n", " ")
