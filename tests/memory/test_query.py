@@ -15,7 +15,7 @@ from tests.memory.synthetic import fill
 def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("q") / "m.duckdb"
     with MemoryStore.open(path) as m:
-        fill(m, n_runs=2)
+        fill(m, n_runs=1)
     return path
 
 
@@ -28,7 +28,7 @@ def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_select_forms_are_accepted(filled: Path, sql: str) -> None:
     with MemoryStore.open(filled, read_only=True) as m:
         cols, rows, truncated = m.query(sql)
-    assert rows == [(2 * 2 * 35,)] and not truncated and len(cols) == 1
+    assert rows == [(2 * 35,)] and not truncated and len(cols) == 1
 
 
 @pytest.mark.parametrize("sql,kind", [
@@ -47,8 +47,8 @@ def test_writes_and_commands_are_refused(filled: Path, sql: str, kind: str) -> N
     with MemoryStore.open(filled) as m:  # even on a writable store
         with pytest.raises(ReadOnlyQueryError, match=f"only read-only SELECT.*{kind}"):
             m.query(sql)
-        assert m.query("SELECT count(*) FROM episodic")[1] == [(140,)]
-        assert m.query("SELECT count(*) FROM runs")[1] == [(4,)]
+        assert m.query("SELECT count(*) FROM episodic")[1] == [(70,)]
+        assert m.query("SELECT count(*) FROM runs")[1] == [(2,)]
 
 
 def test_several_statements_are_refused(filled: Path) -> None:
@@ -57,7 +57,7 @@ def test_several_statements_are_refused(filled: Path) -> None:
             m.query("SELECT 1; DELETE FROM episodic")
         with pytest.raises(ReadOnlyQueryError, match="exactly one statement; got 0"):
             m.query("  ;")
-        assert m.query("SELECT count(*) FROM episodic")[1] == [(140,)]
+        assert m.query("SELECT count(*) FROM episodic")[1] == [(70,)]
 
 
 def test_parse_and_runtime_errors(filled: Path) -> None:
@@ -79,3 +79,41 @@ def test_results_are_bounded(filled: Path) -> None:
         for bad in (0, -1, 10**9, 1.5):
             with pytest.raises(ReadOnlyQueryError, match="limit"):
                 m.query("SELECT 1", limit=bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("sql,match", [
+    ("SELECT * FROM read_text('/etc/hostname')", "read_text"),
+    ("SELECT * FROM read_csv('/etc/passwd')", "read_csv"),
+    ("SELECT * FROM glob('/*')", "glob"),
+    ("FROM '/etc/hostname'", "files and URLs"),
+    ("SELECT count(*) FROM episodic WHERE run_id IN (SELECT * FROM read_text('/etc/hostname'))", "read_text"),
+    ("SELECT * FROM (SELECT * FROM 'data.parquet') t", "files and URLs"),
+    ("SELECT * FROM other.main.episodic", "outside the memory"),
+])
+def test_queries_cannot_read_files_or_other_catalogs(filled: Path, sql: str, match: str) -> None:
+    with MemoryStore.open(filled, read_only=True) as m:
+        with pytest.raises(ReadOnlyQueryError, match=match):
+            m.query(sql)
+
+
+@pytest.mark.parametrize("sql", [
+    "SELECT e.run_id, r.status FROM episodic e JOIN runs r USING (run_id) LIMIT 1",
+    "WITH best AS (SELECT * FROM learning_curve) SELECT count(*) FROM best",
+    "SELECT count(*) FROM information_schema.columns WHERE table_name = 'episodic'",
+    "SELECT count(*) FROM duckdb_tables()",
+    "SELECT * FROM range(3)",
+    "SELECT x FROM unnest([1, 2]) AS t(x)",
+    "SELECT count(*) FROM main.EPISODIC",
+])
+def test_ordinary_queries_pass_the_source_check(filled: Path, sql: str) -> None:
+    with MemoryStore.open(filled, read_only=True) as m:
+        cols, rows, _ = m.query(sql)
+    assert cols and rows
+
+
+def test_stateful_functions_are_refused(filled: Path) -> None:
+    with MemoryStore.open(filled) as m:
+        with pytest.raises(ReadOnlyQueryError, match="nextval"):
+            m.query("SELECT nextval('reduced_bounds_id')")
+        with pytest.raises(ReadOnlyQueryError, match="setseed"):
+            m.query("SELECT setseed(0.5)")

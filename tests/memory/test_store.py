@@ -73,10 +73,14 @@ def test_evaluation_round_trip_and_idempotency(store: MemoryStore) -> None:
     assert data[0][4] == ["delivered", "delivered", "missed", "missed"]
 
 
-def test_duplicate_does_not_touch_run_state(store: MemoryStore) -> None:
+def test_duplicate_does_not_touch_run_state(store: MemoryStore, caplog: pytest.LogCaptureFixture) -> None:
     store.record_evaluation(_eval(), run_state={"v": "first"})
     store.record_evaluation(_eval(), run_state={"v": "second"})
     assert store.get_run("r1").bo_state == {"v": "first"}
+    assert not caplog.records
+    assert store.record_evaluation(_eval(score=75.0)) is False  # a conflicting repeat: kept out, logged
+    assert store.evaluations("r1")[0].score == 50.0
+    assert "new score 75.0 (ok) is ignored" in caplog.text
 
 
 def test_failed_evaluation_stores_null_score_and_reason(store: MemoryStore) -> None:
@@ -154,6 +158,11 @@ def test_objects_assets_features(store: MemoryStore) -> None:
         store.put_feature(f.model_copy(update={"object_name": "cup"}))
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()  # idempotent
+    heavier = ObjectRecord(spec=spec.model_copy(update={"mass_kg": 0.9}), mesh_path="/meshes/mug.obj")
+    store.put_object(heavier)  # replaces the object; the asset and the features stay
+    assert store.get_object("mug").spec.mass_kg == 0.9 and store.get_object("mug").extents is None
+    assert store.get_asset(sha) == mesh and len(store.get_features("pointnet")) == 1
+    assert [o.name for o in store.list_objects()] == ["mug"]
 
 
 def test_procedural(store: MemoryStore) -> None:
@@ -227,3 +236,25 @@ def test_writer_lock_across_processes_is_a_clear_error(tmp_path: Path) -> None:
     with MemoryStore.open(path, read_only=True) as ro:  # free again
         assert ro.schema_version == CURRENT_VERSION
     assert duckdb  # imported for the child's sake
+
+
+def test_threads_share_one_store(store: MemoryStore) -> None:
+    import threading
+
+    errors: list[BaseException] = []
+
+    def writer(k: int) -> None:
+        try:
+            for i in range(15):
+                store.record_evaluation(_eval(iteration=i, attempt=k), run_state={"k": k, "i": i})
+                store.query("SELECT count(*) FROM episodic")
+        except BaseException as e:  # noqa: BLE001 - collected and re-raised below
+            errors.append(e)
+
+    threads = [threading.Thread(target=writer, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert store.query("SELECT count(*), count(DISTINCT (iteration, attempt_id)) FROM episodic")[1] == [(60, 60)]
