@@ -303,8 +303,8 @@ class Dispatcher:
         """
         if not isinstance(job, JobSpec):
             raise FarmError(f"submit() takes a JobSpec, got {type(job).__name__}")
-        if self._closed or self._thread is None:
-            raise FarmError("submit() on a dispatcher that is not running: call start() first (and not after close())")
+        if self._closed:
+            raise FarmError("submit() after close(): this dispatcher is stopped")
         with self._ids_lock:
             if job.job_id in self._active_ids:
                 raise FarmError(f"job {job.job_id!r} is already queued or running; job ids must be unique")
