@@ -278,8 +278,10 @@ class Dispatcher:
             raise FarmError("Dispatcher.start() called twice")
         self._thread = threading.Thread(target=self._loop, name="bofarm-dispatch", daemon=True)
         self._thread.start()
+        import zenoh
+
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
-            keys.LIVELINESS_WORKERS, self._on_liveliness, history=True
+            keys.LIVELINESS_WORKERS, zenoh.handlers.Callback(self._on_liveliness, indirect=False), history=True
         )
 
     def close(self) -> None:
@@ -369,7 +371,9 @@ class Dispatcher:
         def on_end() -> None:
             inbox.put(("ended", worker_id, gen, slot, job_id, attempt))
 
-        return zenoh.handlers.Callback(on_reply, on_end)
+        # indirect=False: run on Zenoh's network thread instead of a hand-off thread; safe (and
+        # one thread hop cheaper) because these callbacks only enqueue.
+        return zenoh.handlers.Callback(on_reply, on_end, indirect=False)
 
     # --- the dispatch thread ---------------------------------------------------------------------
     def _loop(self) -> None:

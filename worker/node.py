@@ -255,7 +255,10 @@ class _SlotRunner:
                 with contextlib.suppress(Exception):
                     query.drop()
             if not self.proc.alive() and not self.node.stopping:
-                self._restart()
+                try:
+                    self._restart()
+                except FarmError:  # the next job retries the start and reports the error
+                    log.exception("slot %d: could not restart the slot process", self.index)
             self._clear_busy()
 
     def _restart(self) -> None:
@@ -435,7 +438,13 @@ class WorkerNode:
             self.cache.fetch = zenoh_fetcher(session, cfg.asset_timeout_s)
             for r in self.runners:
                 r.thread.start()
-            queryable = session.declare_queryable(keys.worker_slot_jobs(self.worker_id), self._on_query)
+            import zenoh
+
+            # indirect=False: the callback runs on Zenoh's network thread (no hand-off thread);
+            # it only decodes, enqueues, or answers at once what needs no work.
+            queryable = session.declare_queryable(
+                keys.worker_slot_jobs(self.worker_id), zenoh.handlers.Callback(self._on_query, indirect=False)
+            )
             token = session.liveliness().declare_token(keys.worker_liveliness(self.worker_id, cfg.slots))
             log.info("worker %s ready: %d slots, evaluator %s", self.worker_id, cfg.slots, cfg.evaluator)
             self.ready.set()

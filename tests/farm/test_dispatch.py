@@ -230,10 +230,14 @@ def test_sigkill_worker_mid_evaluation_is_redone_elsewhere(farm: Farm) -> None:
     assert Counter(e.job_id for e in done) == Counter(j.job_id for j in jobs)
     assert all(e.worker_id == "w1" for e in done[-2:])  # after the kill only w1 is left
     failed = of(farm.seen, JobFailed)
-    assert len(failed) == 1 and failed[0].worker_id == "w0" and not failed[0].poisoned
-    assert "worker lost" in failed[0].reason or "no reply" in failed[0].reason
+    # normally one failed attempt; under heavy load a retry may reach w0 before its liveliness
+    # DELETE does (then that get ends with no reply at once) — never more, never poisoned
+    assert 1 <= len(failed) <= 2, failed
+    assert {f.worker_id for f in failed} == {"w0"} and {f.job_id for f in failed} == {failed[0].job_id}
+    assert not any(f.poisoned for f in failed)
+    assert all("worker lost" in f.reason or "no reply" in f.reason for f in failed)
     redone = [e for e in done if e.job_id == failed[0].job_id]
-    assert redone[0].attempt_id == 2 and redone[0].worker_id == "w1"
+    assert redone[0].attempt_id == failed[-1].attempt_id + 1 and redone[0].worker_id == "w1"
     assert of(farm.seen, WorkerLost)[0].worker_id == "w0"
     assert detect_s < 2.0, f"worker loss seen after {detect_s:.3f} s"
     assert [w.worker_id for w in farm.dispatcher.workers()] == ["w1"]
