@@ -9,6 +9,8 @@ Run from the repository root (2 shared cores: use nice)::
 The coordinator side is this process: a Zenoh router session owning a real
 :class:`coordinator.dispatch.Dispatcher` (as the coordinator service does).
 
+- ``floor``: a raw Zenoh get answered inline by another Python process (no bofarm code): the
+  transport's own round trip on this machine, for comparison.
 - ``latency``: 3 real ``farm worker`` processes (trivial evaluator, no sleep); one job at a
   time; round trip submit -> JobDone, and the dispatch overhead = round trip - the evaluation's
   own wall time (reported by the slot process). Median and p99.
@@ -210,6 +212,53 @@ def bench_throughput(args: argparse.Namespace) -> dict[str, float]:
         c.close()
 
 
+# --- the transport floor ------------------------------------------------------------------------
+def echo_server(endpoint: str) -> None:
+    """A Zenoh client replying inline to gets on bench/echo (no bofarm code at all)."""
+    import zenoh
+
+    session = open_session(TransportConfig.client(endpoint))
+
+    def on_query(q: Any) -> None:
+        q.reply(q.key_expr, b"x" * 300)
+        q.drop()
+
+    qbl = session.declare_queryable("bench/echo", zenoh.handlers.Callback(on_query, indirect=False))
+    try:
+        sys.stdin.read()
+    finally:
+        qbl.undeclare()
+        session.close()
+
+
+def bench_floor(args: argparse.Namespace) -> dict[str, float]:
+    """Raw Zenoh get round trip between two Python processes (what any get-based design pays)."""
+    import zenoh
+
+    ep = free_tcp_endpoint()
+    s = open_session(TransportConfig.router(ep))
+    p = subprocess.Popen([sys.executable, __file__, "--echo-server", ep], stdin=subprocess.PIPE, cwd=ROOT)
+    try:
+        time.sleep(2.0)
+        rtt = []
+        for i in range(args.latency_jobs + 50):
+            ev = threading.Event()
+            t0 = time.perf_counter()
+            s.get("bench/echo", zenoh.handlers.Callback(lambda r: None, ev.set, indirect=False), payload=b"y" * 700, timeout=5)
+            ev.wait()
+            if i >= 50:
+                rtt.append((time.perf_counter() - t0) * 1e3)
+        res = {"floor_median_ms": statistics.median(rtt), "floor_p99_ms": pct(rtt, 99)}
+        print(f"floor    (raw Zenoh get -> inline reply, 2 Python processes, {args.latency_jobs} gets)")
+        print(f"  round trip: median {res['floor_median_ms']:.3f} ms   p99 {res['floor_p99_ms']:.3f} ms")
+        return res
+    finally:
+        if p.stdin:
+            p.stdin.close()
+        p.wait(timeout=10)
+        s.close()
+
+
 # --- failure detection --------------------------------------------------------------------------
 def bench_failover(args: argparse.Namespace) -> dict[str, float]:
     """SIGKILL -> WorkerLost latency, and coordinator restart -> worker rejoin time."""
@@ -352,12 +401,15 @@ def bench_capacity(args: argparse.Namespace) -> dict[str, float]:
 
 
 def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--echo-server":
+        echo_server(sys.argv[2])
+        return
     if len(sys.argv) > 1 and sys.argv[1] == "--synthetic-worker":
         ep, wid, slots, eval_ms = sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5])
         synthetic_worker(ep, wid, slots, eval_ms)
         return
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("which", nargs="*", default=["latency", "throughput", "capacity", "failover"])
+    ap.add_argument("which", nargs="*", default=["floor", "latency", "throughput", "capacity", "failover"])
     ap.add_argument("--trials", type=int, default=5, help="failover trials")
     ap.add_argument("--latency-jobs", type=int, default=1000)
     ap.add_argument("--jobs", type=int, default=None, help="jobs per throughput round / capacity run")
@@ -376,6 +428,8 @@ def main() -> None:
                 args.jobs = 3000
             bench_throughput(args)
             args.jobs = None
+        elif w == "floor":
+            bench_floor(args)
         elif w == "failover":
             bench_failover(args)
         elif w == "capacity":
