@@ -232,6 +232,7 @@ class _Worker:
     rejected: int = 0
     last_seen: float = field(default_factory=time.time)
     suspect_until: float = 0.0  # monotonic; no dispatch before (a get ended without any reply)
+    unresponsive: bool = False  # a lease expired on it: no dispatch until it replies again
 
 
 _STOP = ("stop",)
@@ -518,8 +519,15 @@ class Dispatcher:
     ) -> None:
         s = self._slot(worker_id, gen, slot)
         w = self._workers.get(worker_id)
-        if w is not None:
+        if w is not None and w.gen == gen:
             w.last_seen = time.time()
+            if w.unresponsive:  # it answers again: its idle slots may take jobs
+                w.unresponsive = False
+                log.info("worker %s responds again", worker_id)
+                for other in w.slots:
+                    if not other.get_open:
+                        self._free.append((worker_id, gen, other.index))
+                        self._n_free += 1
         if not ok:
             try:
                 msg = decode_as(payload, JobRejected)
@@ -637,7 +645,12 @@ class Dispatcher:
             _, job_id, attempt = heapq.heappop(self._leases)
             job = self._jobs.get(job_id)
             if job is not None and job.attempt == attempt and job.state is _State.INFLIGHT and job.slot:
-                self._fail_attempt(job_id, attempt, job.slot[0], f"lease expired after {job.spec.timeout_s:g} s")
+                worker_id, gen, _ = job.slot
+                w = self._workers.get(worker_id)
+                if w is not None and w.gen == gen and not w.unresponsive:
+                    w.unresponsive = True  # frozen or stuck: no new jobs until it replies again
+                    log.warning("worker %s missed a lease; no new jobs until it replies", worker_id)
+                self._fail_attempt(job_id, attempt, worker_id, f"lease expired after {job.spec.timeout_s:g} s")
         while self._backoff and self._backoff[0][0] <= now:
             _, worker_id, gen, slot = heapq.heappop(self._backoff)
             s = self._slot(worker_id, gen, slot)
@@ -665,6 +678,8 @@ class Dispatcher:
             s = w.slots[i]
             if s.get_open:
                 continue
+            if w.unresponsive:
+                continue  # re-added to the free list when it replies again
             if w.suspect_until > time.monotonic():
                 heapq.heappush(self._backoff, (w.suspect_until, worker_id, gen, i))
                 continue

@@ -246,7 +246,7 @@ def test_sigkill_worker_mid_evaluation_is_redone_elsewhere(farm: Farm) -> None:
 def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) -> None:
     """SIGSTOP a worker mid-evaluation: the attempt's lease expires, the job is redone on the
     other worker; after SIGCONT the frozen worker's reply arrives and is rejected, never applied."""
-    farm.start_worker("w0", 1, "trivial:0.6")
+    farm.start_worker("w0", 2, "trivial:0.6")
     farm.wait_joined("w0")
     job = make_job(0, time_limit_s=1.0, timeout_s=1.5)
     farm.dispatcher.submit(job)
@@ -257,10 +257,13 @@ def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) ->
         farm.events_until(lambda evs: bool(of(evs, JobFailed)), timeout=10)
         failed = of(farm.seen, JobFailed)[0]
         assert failed.worker_id == "w0" and "lease expired" in failed.reason and not failed.poisoned
+        # w0 missed a lease: its idle second slot gets no new job while it is frozen
+        farm.dispatcher.submit(make_job(5, time_limit_s=1.0, timeout_s=1.5))
         farm.wait_joined("w1")
-        farm.events_until(n_done(1), timeout=15)
+        farm.events_until(n_done(2), timeout=15)
         done = of(farm.seen, JobDone)
-        assert done[0].worker_id == "w1" and done[0].attempt_id == 2
+        assert {(e.job_id, e.worker_id, e.attempt_id) for e in done} == {("r/0", "w1", 2), ("r/5", "w1", 1)}
+        assert len(of(farm.seen, JobFailed)) == 1
     finally:
         os.kill(farm.procs["w0"].pid, signal.SIGCONT)
     farm.events_until(lambda evs: bool(of(evs, ResultRejected)), timeout=10)
@@ -268,9 +271,10 @@ def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) ->
     assert (rej.job_id, rej.attempt_id, rej.worker_id) == (job.job_id, 1, "w0")
     assert "superseded" in rej.reason
     farm.drain_events(0.5)
-    assert len(of(farm.seen, JobDone)) == 1  # the late result was never applied
+    assert len(of(farm.seen, JobDone)) == 2  # the late result was never applied
     assert farm.dispatcher.stats().rejected == 1
-    # the thawed worker is still usable
-    farm.dispatcher.submit(make_job(1))
-    farm.dispatcher.submit(make_job(2))
-    farm.events_until(n_done(3), timeout=15)
+    # the thawed worker answered, so it takes jobs again
+    for i in range(1, 5):
+        farm.dispatcher.submit(make_job(i))
+    farm.events_until(n_done(6), timeout=15)
+    assert "w0" in {e.worker_id for e in of(farm.seen, JobDone)[2:]}
