@@ -45,13 +45,16 @@ def register(app: typer.Typer) -> None:
         On SIGTERM/Ctrl-C new jobs are handed back, running ones may finish for --drain-s seconds
         and are then handed back; a second signal hands them back at once.
         """
+        import sys
+        import threading
+
         from shared.transport import TransportConfig
-        from worker.node import WorkerConfig, main
+        from worker.node import WorkerConfig, WorkerNode, install_signal_handlers
 
         transport = TransportConfig.client(
             connect, lease_s=lease_s, connect_timeout_s=None if connect_timeout_s < 0 else connect_timeout_s
         )
-        main(
+        node = WorkerNode(
             WorkerConfig(
                 transport=transport,
                 slots=slots,
@@ -61,3 +64,16 @@ def register(app: typer.Typer) -> None:
                 drain_s=drain_s,
             )
         )
+        install_signal_handlers(node)
+
+        def announce() -> None:
+            if node.ready.wait():
+                print(
+                    f"worker {node.worker_id}: {slots} slot(s), evaluator {evaluator}, connected to "
+                    f"{', '.join(connect)} (SIGTERM/Ctrl-C to stop)",
+                    file=sys.stderr,
+                    flush=True,
+                )
+
+        threading.Thread(target=announce, daemon=True).start()
+        node.run()
