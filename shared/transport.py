@@ -12,8 +12,9 @@ what was measured on this project's machines:
 - the lease is Zenoh's 10 s; it is a property of the *silent* side: a frozen process (SIGSTOP)
   is dropped by its peers about ``lease - 0.5 s`` after it stops, using the lease *it* announced.
 
-Issue 8 adds TLS and authentication: they go into this model (``tls_*``/``auth_*`` fields) and
-into :meth:`to_zenoh`, so no caller changes.
+TLS and authentication (issue 8) are the ``security`` field (:class:`shared.security.SecurityConfig`),
+merged into :meth:`to_json5`, so no caller changes. Never log :meth:`to_json5`'s result (it holds
+the password in clear); log ``security.describe()``.
 
 ``zenoh`` is imported lazily (inside :meth:`to_zenoh`/:func:`open_session`) so that importing
 ``shared`` stays cheap.
@@ -29,12 +30,16 @@ from typing import TYPE_CHECKING, Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from shared.errors import TransportError
+from shared.security import SecurityConfig
 
 if TYPE_CHECKING:  # pragma: no cover
     import zenoh
 
 #: ``proto/address`` of a Zenoh endpoint, e.g. ``tcp/127.0.0.1:7447`` or ``tcp/[::]:7447``.
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
+
+
+_PLAIN = SecurityConfig()
 
 
 class Mode(str, Enum):
@@ -58,7 +63,9 @@ class TransportConfig(BaseModel):
     )
     lease_s: float = Field(10.0, ge=0.5, le=3600, description="Zenoh transport lease this process announces")
     keep_alive: int = Field(4, ge=1, le=100, description="keep-alive messages per lease")
-    # Issue 8 adds: tls_root_ca, tls_cert, tls_key, auth_user, auth_password_file, ...
+    #: TLS / mutual TLS, user/password, router access control (issue 8, docs/security.md);
+    #: the default is a plain LAN setup. Excluded from model_dump(): it may hold a password.
+    security: SecurityConfig = Field(default=SecurityConfig(), exclude=True)
 
     @field_validator("listen", "connect")
     @classmethod
@@ -105,6 +112,8 @@ class TransportConfig(BaseModel):
                 -1 if self.connect_timeout_s is None else int(round(self.connect_timeout_s * 1000))
             )
             out["connect/exit_on_failure"] = self.mode is Mode.CLIENT
+        if self.security != _PLAIN:  # the plain default adds (and checks) nothing
+            out.update(self.security.to_json5(self.mode, self.listen, self.connect))
         return out
 
     def to_zenoh(self) -> zenoh.Config:

@@ -221,3 +221,29 @@ def test_config_error_types() -> None:
         WorkerConfig(transport=TransportConfig.client("tcp/h:1"), slots=0)
     with pytest.raises(ConfigError):
         WorkerConfig(transport=TransportConfig.client("tcp/h:1"), worker_id="a/b")
+
+
+def test_transport_config_carries_security_settings(tmp_path: object) -> None:
+    """Issue 8's SecurityConfig is merged by TransportConfig.to_json5 (the one place)."""
+    from pathlib import Path
+
+    from shared.security import PasswordAuth, SecurityConfig, TlsSettings
+
+    plain = TransportConfig.client("tcp/127.0.0.1:7447").to_json5()
+    assert not any(k.startswith(("transport/auth", "transport/link/tls", "access_control")) for k in plain)
+    auth = SecurityConfig(auth=PasswordAuth(user="w1", password="s3cret"), allow_plaintext_auth=True)
+    entries = TransportConfig.client("tcp/127.0.0.1:7447", security=auth).to_json5()
+    assert any("usrpwd" in k or "auth" in k for k in entries)
+    ca = Path(str(tmp_path)) / "ca.pem"
+    ca.write_text("not really a certificate")
+    tls = SecurityConfig(tls=TlsSettings(root_ca=ca))
+    with pytest.raises(ConfigError):  # TLS settings with a plain tcp/ endpoint are refused
+        TransportConfig.client("tcp/127.0.0.1:7447", security=tls).to_json5()
+
+
+def test_security_is_never_dumped() -> None:
+    from shared.security import PasswordAuth, SecurityConfig
+
+    sec = SecurityConfig(auth=PasswordAuth(user="w1", password="s3cret"), allow_plaintext_auth=True)
+    t = TransportConfig.client("tcp/127.0.0.1:7447", security=sec)
+    assert "security" not in t.model_dump() and "s3cret" not in t.model_dump_json()
