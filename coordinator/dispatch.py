@@ -163,19 +163,22 @@ class DispatchConfig:
     is poisoned. ``late_reply_grace_s``: each get's timeout is ``timeout_s + late_reply_grace_s``,
     so a late reply within the grace is seen (and rejected as superseded) rather than vanishing;
     the slot stays blocked until its get ends. ``handback_backoff_s``: a slot that handed a job
-    back (busy, shutting down) gets no job for this long. ``finished_memory``: how many finished
+    back (busy, shutting down) gets no job for this long. ``suspect_backoff_s``: a worker whose get
+    ended with no reply at all gets no job for this long (its liveliness DELETE is probably on the
+    way; without the pause a retry would burn an attempt on a dead worker). ``finished_memory``: how many finished
     job ids are remembered to tell a duplicate from an unknown job.
     """
 
     max_attempts: int = 3
     late_reply_grace_s: float = 10.0
     handback_backoff_s: float = 0.5
+    suspect_backoff_s: float = 0.5
     finished_memory: int = 100_000
 
     def __post_init__(self) -> None:
         if self.max_attempts < 1:
             raise FarmError("DispatchConfig.max_attempts must be >= 1")
-        if self.late_reply_grace_s < 0 or self.handback_backoff_s < 0:
+        if self.late_reply_grace_s < 0 or self.handback_backoff_s < 0 or self.suspect_backoff_s < 0:
             raise FarmError("DispatchConfig grace/backoff must be >= 0 seconds")
 
 
@@ -228,6 +231,8 @@ class _Worker:
     failures: int = 0
     rejected: int = 0
     last_seen: float = field(default_factory=time.time)
+    suspect_until: float = 0.0  # monotonic; no dispatch before (a get ended without any reply)
+    unresponsive: bool = False  # a lease expired on it: no dispatch until it replies again
 
 
 _STOP = ("stop",)
@@ -274,8 +279,10 @@ class Dispatcher:
             raise FarmError("Dispatcher.start() called twice")
         self._thread = threading.Thread(target=self._loop, name="bofarm-dispatch", daemon=True)
         self._thread.start()
+        import zenoh
+
         self._liveliness_sub = self.session.liveliness().declare_subscriber(
-            keys.LIVELINESS_WORKERS, self._on_liveliness, history=True
+            keys.LIVELINESS_WORKERS, zenoh.handlers.Callback(self._on_liveliness, indirect=False), history=True
         )
 
     def close(self) -> None:
@@ -299,6 +306,8 @@ class Dispatcher:
         """
         if not isinstance(job, JobSpec):
             raise FarmError(f"submit() takes a JobSpec, got {type(job).__name__}")
+        if self._closed:
+            raise FarmError("submit() after close(): this dispatcher is stopped")
         with self._ids_lock:
             if job.job_id in self._active_ids:
                 raise FarmError(f"job {job.job_id!r} is already queued or running; job ids must be unique")
@@ -363,7 +372,9 @@ class Dispatcher:
         def on_end() -> None:
             inbox.put(("ended", worker_id, gen, slot, job_id, attempt))
 
-        return zenoh.handlers.Callback(on_reply, on_end)
+        # indirect=False: run on Zenoh's network thread instead of a hand-off thread; safe (and
+        # one thread hop cheaper) because these callbacks only enqueue.
+        return zenoh.handlers.Callback(on_reply, on_end, indirect=False)
 
     # --- the dispatch thread ---------------------------------------------------------------------
     def _loop(self) -> None:
@@ -390,8 +401,11 @@ class Dispatcher:
                         item = self._inbox.get_nowait()
                     except queue.Empty:
                         item = None
-                self._timers()
-                self._pump()
+                try:
+                    self._timers()
+                    self._pump()
+                except Exception:  # a bug must not kill the dispatch thread
+                    log.exception("dispatcher: error in timers/pump")
 
     def _next_timer(self) -> float | None:
         deadlines = []
@@ -505,8 +519,15 @@ class Dispatcher:
     ) -> None:
         s = self._slot(worker_id, gen, slot)
         w = self._workers.get(worker_id)
-        if w is not None:
+        if w is not None and w.gen == gen:
             w.last_seen = time.time()
+            if w.unresponsive:  # it answers again: its idle slots may take jobs
+                w.unresponsive = False
+                log.info("worker %s responds again", worker_id)
+                for other in w.slots:
+                    if not other.get_open:
+                        self._free.append((worker_id, gen, other.index))
+                        self._n_free += 1
         if not ok:
             try:
                 msg = decode_as(payload, JobRejected)
@@ -580,6 +601,9 @@ class Dispatcher:
         if s is not None and s.job == (job_id, attempt):
             if s.reject_reason:
                 reason = f"invalid reply ({s.reject_reason})"
+            elif not s.valid_reply:
+                w = self._workers[worker_id]
+                w.suspect_until = time.monotonic() + self.config.suspect_backoff_s
             s.get_open = False
             s.job = None
             s.valid_reply = False
@@ -621,7 +645,12 @@ class Dispatcher:
             _, job_id, attempt = heapq.heappop(self._leases)
             job = self._jobs.get(job_id)
             if job is not None and job.attempt == attempt and job.state is _State.INFLIGHT and job.slot:
-                self._fail_attempt(job_id, attempt, job.slot[0], f"lease expired after {job.spec.timeout_s:g} s")
+                worker_id, gen, _ = job.slot
+                w = self._workers.get(worker_id)
+                if w is not None and w.gen == gen and not w.unresponsive:
+                    w.unresponsive = True  # frozen or stuck: no new jobs until it replies again
+                    log.warning("worker %s missed a lease; no new jobs until it replies", worker_id)
+                self._fail_attempt(job_id, attempt, worker_id, f"lease expired after {job.spec.timeout_s:g} s")
         while self._backoff and self._backoff[0][0] <= now:
             _, worker_id, gen, slot = heapq.heappop(self._backoff)
             s = self._slot(worker_id, gen, slot)
@@ -648,6 +677,11 @@ class Dispatcher:
                 continue
             s = w.slots[i]
             if s.get_open:
+                continue
+            if w.unresponsive:
+                continue  # re-added to the free list when it replies again
+            if w.suspect_until > time.monotonic():
+                heapq.heappush(self._backoff, (w.suspect_until, worker_id, gen, i))
                 continue
             return w, s
         return None
