@@ -23,7 +23,7 @@ import numpy as np
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
-CACHE_VERSION = 2
+CACHE_VERSION = 4
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
@@ -156,18 +156,9 @@ def merge_pieces(pieces: list[np.ndarray], max_pieces: int) -> list[np.ndarray]:
     return pieces
 
 
-#: TinyRenderer's cost grows with each triangle's screen bounding box; long slivers (a tube's
-#: sides) cost far more than their area. Split edges longer than this (m) for the visual mesh.
-RENDER_MAX_EDGE_M = 0.012
-
-
 def _render_mesh(mesh):  # trimesh.Trimesh -> trimesh.Trimesh
-    """The visual (rendered) mesh: ``mesh`` with long edges subdivided (same surface)."""
-    import trimesh
-    from trimesh import remesh
-
-    v, f = remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=RENDER_MAX_EDGE_M, max_iter=8)
-    return trimesh.Trimesh(vertices=v, faces=f, process=False)
+    """The visual (rendered) mesh: ``mesh`` as is (see docs/simulator.md, rendering cost)."""
+    return mesh
 
 
 def _write_hull_obj(points: np.ndarray, path: Path) -> None:
@@ -207,7 +198,7 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
             str(tmp / "vhacd.obj"),
             str(tmp / "vhacd.log"),
             resolution=VHACD_RESOLUTION,
-            maxNumVerticesPerCH=32,
+            maxNumVerticesPerCH=64,
             concavity=0.0025,
         )
     pieces = _read_obj_pieces(tmp / "vhacd.obj") if (tmp / "vhacd.obj").is_file() else []

@@ -87,13 +87,10 @@ class BinPickingSim:
                 return done(AttemptStatus.NO_CANDIDATE, why)
             res = w.execute_grasp(cand, params.grip_force_n)
             if res.status == "delivered" and res.body is not None:
-                w.release_to_deposit(res.body)
-                w.refill(res.body)
+                w.release_to_deposit(res.body)  # counted; then it goes back as the refill below
             w.park()
             w.check_sanity()
-            for b in w.bodies:
-                if not w.in_bin(b):
-                    w.refill(b)
+            w.refill_outside()
             w.settle(max_time=0.6, min_time=0.1, wake=True)
             status = {"delivered": AttemptStatus.DELIVERED, "dropped": AttemptStatus.DROPPED,
                       "missed": AttemptStatus.MISSED}[res.status]
@@ -102,9 +99,7 @@ class BinPickingSim:
             fixed = w.reset_escaped()
             w.park()
             try:
-                for b in w.bodies:
-                    if not w.in_bin(b):
-                        w.refill(b)
+                w.refill_outside(len(fixed))
                 w.settle(max_time=0.8, wake=True)
             except PhysicsBlowUp as e2:  # still broken: the next attempt reports it again
                 log.warning("physics still broken after a reset: %s", e2)

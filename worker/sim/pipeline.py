@@ -41,6 +41,8 @@ DEFAULT_POINT: dict[str, float] = {
 #: finger geometry shared with the gripper model (mm)
 FINGER_THICKNESS_MM = 8.0  # along the closing axis
 FINGER_WIDTH_MM = 20.0  # across the closing axis
+#: the finger pads are 2 x PAD_HALF_MM tall; p4 places their centre, the tips go lower (mm)
+PAD_HALF_MM = 10.0
 #: a pixel counts as "object" (not bin floor) when this far above the floor (mm)
 MIN_OBJECT_HEIGHT_MM = 4.0
 #: at most this many peaks are examined per image
@@ -97,7 +99,7 @@ class Candidate:
     y_mm: float
     yaw_rad: float
     top_mm: float  # peak height of the segment
-    grasp_mm: float  # finger-tip height to descend to (top - depth, floored)
+    grasp_mm: float  # height of the finger pads' centre (top - depth); tips are PAD_HALF_MM lower
     opening_mm: float
     clearance_mm: float  # how far the finger footprints lie below the collision limit
     flatness_mm: float  # sd of the smoothed height in the grasp window
@@ -164,8 +166,9 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     4. grasp window = segment pixels within ``p6`` of the peak: its centroid is the grasp
        centre, its principal (major) axis the object axis; fingers close across it, turned by
        ``p1`` degrees;
-    5. reject the grasp when the raw surface under either finger footprint (opening ``p3``)
-       rises above ``top - p4 + p8`` (finger-tip height plus the collision tolerance);
+    5. the finger pads' centre goes ``p4`` below the peak (tips ``PAD_HALF_MM`` lower, at least
+       2 mm above the floor); reject the grasp when the raw surface under either finger
+       footprint (opening ``p3``) rises above the finger-tip height + ``p8``;
     6. rank by peak height + 0.5 x clearance (capped at 20 mm) - window roughness (sd).
     """
     px = geo.px_mm
@@ -216,8 +219,9 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
         axis_yaw = math.atan2(major[1], major[0])
         yaw = axis_yaw + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
         yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
-        grasp = max(top - params.depth_mm, 2.0)
-        limit = grasp + params.collision_tol_mm
+        grasp = top - params.depth_mm
+        tip = max(grasp - PAD_HALF_MM, 2.0)
+        limit = tip + params.collision_tol_mm
         off = params.opening_mm / 2.0 + FINGER_THICKNESS_MM / 2.0
         f1 = _finger_footprint_max(height_mm, geo, cx, cy, yaw, off)
         f2 = _finger_footprint_max(height_mm, geo, cx, cy, yaw, -off)

@@ -21,7 +21,7 @@ import numpy as np
 from shared.evaluation import SimSettings
 from shared.objects import ObjectSpec
 from worker.sim.assets import ObjectAssets
-from worker.sim.pipeline import FINGER_THICKNESS_MM, FINGER_WIDTH_MM, Candidate, ImageGeometry
+from worker.sim.pipeline import FINGER_THICKNESS_MM, FINGER_WIDTH_MM, PAD_HALF_MM, Candidate, ImageGeometry
 
 BIN_HALF_X = 0.15
 BIN_HALF_Y = 0.11
@@ -29,9 +29,11 @@ WALL_HEIGHT = 0.12
 WALL_THICK = 0.015
 DEPOSIT_X = 0.40  # centre of the deposit box (outside the camera's view)
 DEPOSIT_HALF = 0.08
+GROUND_DEPTH = 0.10  # the room's floor lies this far below the bin's floor
 CAMERA_Z = 1.0
 VIEW_HALF_X = 0.18
 VIEW_HALF_Y = 0.135
+RASTER_MAX_EDGE_MM = 15.0  # triangles are split to this size once, for the depth rasteriser
 DEPTH_NOISE_MM = 0.8  # Gaussian sensor noise (sd) added to every height pixel
 #: an object is "escaped" (physics blow-up) beyond this distance from the bin centre (m)
 WORLD_RADIUS = 3.0
@@ -109,6 +111,9 @@ class BinWorld:
     _proj: list[float] = field(default_factory=list)
     _col: int = -1
     _vis: int = -1
+    _static_h: np.ndarray | None = None
+    _wall_boxes: list = field(default_factory=list)
+    _mesh_v: np.ndarray | None = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -137,6 +142,15 @@ class BinWorld:
             fileNames=[str(f) for f in assets.hull_files],
         )
         w._vis = c.createVisualShape(pybullet.GEOM_MESH, fileName=str(assets.visual_file), rgbaColor=[0.8, 0.5, 0.2, 1])
+        import trimesh
+
+        from worker.sim.raster import split_long_edges
+
+        vm = trimesh.load(assets.visual_file, force="mesh", process=False)
+        tris = np.asarray(vm.vertices, float)[np.asarray(vm.faces, np.int64)] * 1000.0  # (T, 3, 3) mm
+        tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
+        tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
+        w._mesh_v = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
         if w._col < 0 or w._vis < 0:
             from shared.errors import MeshError
 
@@ -154,11 +168,13 @@ class BinWorld:
 
         c = self.client
         col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
+        if visible and abs(pos[0]) < DEPOSIT_X - DEPOSIT_HALF - 0.05:  # in the camera's view
+            self._wall_boxes.append((np.asarray(half, float), np.asarray(pos, float)))
         if visible:
             vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba))
         else:  # no visual given, PyBullet would draw the collision box: draw a speck far below
             vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=[1e-4] * 3, visualFramePosition=[0, 0, -1.0])
-        return c.createMultiBody(0, col, vis, basePosition=pos)
+        return c.createMultiBody(0, col, vis, basePosition=pos, useMaximalCoordinates=True)
 
     def _build_bin(self) -> None:
         t, hx, hy, hz = WALL_THICK, BIN_HALF_X, BIN_HALF_Y, WALL_HEIGHT / 2
@@ -171,6 +187,8 @@ class BinWorld:
             self._static_box([hx, t, hz], [0, hy + t, hz]),
             self._static_box([hx, t, hz], [0, -hy - t, hz]),
         ]
+        # the room's floor, 10 cm below the bin's: catches objects that bounce out (hidden)
+        self.ground = self._static_box([2.0, 2.0, 0.05], [0, 0, -GROUND_DEPTH - 0.05], visible=False)
         d, dh = DEPOSIT_HALF, 0.04
         self.deposit_parts = [
             self._static_box([d, d, t], [DEPOSIT_X, 0, -t], (0.3, 0.6, 0.3, 1)),
@@ -260,12 +278,20 @@ class BinWorld:
         gap = max(self.assets.extents_m) + 0.01
         for i in range(self.settings.n_instances):
             pos, orn = self._random_drop_pose(WALL_HEIGHT * 0.5 + 0.05 + i * gap)
-            b = c.createMultiBody(self.spec.mass_kg, self._col, self._vis, basePosition=pos, baseOrientation=orn)
+            b = c.createMultiBody(self.spec.mass_kg, self._col, self._vis, basePosition=pos, baseOrientation=orn,
+                                  useMaximalCoordinates=True)
             c.changeDynamics(b, -1, lateralFriction=self.spec.friction, rollingFriction=0.0005,
                              spinningFriction=0.001, linearDamping=0.05, angularDamping=0.05, frictionAnchor=1,
                              activationState=pybullet.ACTIVATION_STATE_ENABLE_SLEEPING)
             self.bodies.append(b)
         self.settle(max_time=1.5 + 0.15 * self.settings.n_instances)
+        for _ in range(3):  # objects that bounced out of the bin are dropped in again
+            out = [b for b in self.bodies if not self.in_bin(b)]
+            if not out:
+                break
+            for k, b in enumerate(out):
+                self.refill(b, k)
+            self.settle(max_time=1.0, wake=True)
 
     def step(self, n: int = 1) -> None:
         for _ in range(n):
@@ -318,11 +344,13 @@ class BinWorld:
         pos, _ = self.client.getBasePositionAndOrientation(b)
         return abs(pos[0]) < BIN_HALF_X and abs(pos[1]) < BIN_HALF_Y and -0.02 < pos[2] < WALL_HEIGHT + 0.3
 
-    def refill(self, b: int) -> None:
-        """Drop object ``b`` back into the bin from above (keeps the heap's size constant)."""
+    def refill(self, b: int, level: int = 0) -> None:
+        """Drop object ``b`` back into the bin from above (keeps the heap's size constant);
+        ``level``: stack several refills one above the other so they never overlap."""
         import pybullet
 
-        pos, orn = self._random_drop_pose(WALL_HEIGHT + 0.04)
+        gap = max(self.assets.extents_m) + 0.01
+        pos, orn = self._random_drop_pose(WALL_HEIGHT + 0.04 + level * gap)
         self.client.resetBasePositionAndOrientation(b, pos, orn)
         self.client.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0])
         self.client.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP)
@@ -334,9 +362,16 @@ class BinWorld:
         for i, b in enumerate(self.bodies):
             pos, orn = c.getBasePositionAndOrientation(b)
             if not all(math.isfinite(x) for x in (*pos, *orn)) or math.hypot(*pos) > WORLD_RADIUS or pos[2] < -0.5:
-                self.refill(b)
+                self.refill(b, len(out))
                 out.append(i)
         return out
+
+    def refill_outside(self, first_level: int = 0) -> int:
+        """Drop every object that is not in the bin back in; return how many."""
+        out = [b for b in self.bodies if not self.in_bin(b)]
+        for k, b in enumerate(out):
+            self.refill(b, first_level + k)
+        return len(out)
 
     def shake(self) -> None:
         """Shake the bin: give every object a random kick (seeded), then let the heap settle."""
@@ -351,38 +386,47 @@ class BinWorld:
         self.settle(max_time=1.2, min_time=0.3)
 
     # ------------------------------------------------------------------ camera
+    def _static_heights(self) -> np.ndarray:
+        """Height map (mm) of the static scene: bin floor 0, wall tops, computed once."""
+        if self._static_h is None:
+            from worker.sim.raster import box_triangles, rasterize_max
+
+            geo = self.geometry
+            assert geo is not None
+            hw = (self.settings.image_height, self.settings.image_width)
+            base = np.zeros(hw)
+            tris = np.concatenate([box_triangles(h, p) for h, p in self._wall_boxes])
+            self._static_h = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, base)
+        return self._static_h
+
     def render_height_mm(self, *, noise: bool = True, rgb: bool = False):
         """Top-down orthographic height map ``(H, W)`` in mm above the bin floor (+ RGB if asked).
 
-        The perspective depth image is back-projected to world points, which are binned into
-        the orthographic grid of :attr:`geometry` keeping the highest point per cell (cells no
-        point lands in keep the perspective pixel's own height). Floor pixels read 0; noise:
+        Depth comes from :mod:`worker.sim.raster` (the objects' visual meshes at their current
+        poses over the static bin); ``rgb=True`` also returns a ``(H, W, 3)`` uint8 TinyRenderer
+        picture from the perspective camera (for people, not for the pipeline). Noise:
         Gaussian ``DEPTH_NOISE_MM`` sd from the world's RNG.
         """
-        import pybullet
+        from worker.sim.raster import quat_to_matrix, rasterize_max
 
         c = self.client
-        wpx, hpx = self.settings.image_width, self.settings.image_height
-        img = c.getCameraImage(wpx, hpx, self._view, self._proj, renderer=pybullet.ER_TINY_RENDERER,
-                               flags=pybullet.ER_NO_SEGMENTATION_MASK, shadow=0)
-        d = np.asarray(img[3], dtype=np.float64).reshape(hpx, wpx)
-        n, f = self._near, self._far
-        ze = f * n / (f - (f - n) * d)  # eye-space depth (m)
-        z = np.maximum(CAMERA_Z - ze, 0.0)
-        x = self._ndc_x * ze / self._fx
-        y = self._ndc_y * ze / self._fy
         geo = self.geometry
         assert geo is not None
-        cols = np.floor((x * 1000 - geo.x0_mm) / geo.px_mm).astype(np.int64)
-        rows = np.floor((geo.y0_mm - y * 1000) / geo.px_mm).astype(np.int64)
-        ok = (rows >= 0) & (rows < hpx) & (cols >= 0) & (cols < wpx)
-        height = z * 1000.0  # perspective pixel heights as the fallback for empty cells
-        grid = np.full((hpx, wpx), -1.0)
-        np.maximum.at(grid, (rows[ok], cols[ok]), height[ok])
-        height = np.where(grid >= 0, grid, height)
+        hw = (self.settings.image_height, self.settings.image_width)
+        poses = [c.getBasePositionAndOrientation(b) for b in self.bodies]
+        pos = np.array([p for p, _ in poses], float) * 1000.0
+        rot = quat_to_matrix(np.array([q for _, q in poses], float))
+        verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]  # (B, 3T, 3) mm
+        tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
+        height = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, self._static_heights().copy())
         if noise:
             height = height + self.rng.normal(0.0, DEPTH_NOISE_MM, size=height.shape)
         if rgb:
+            import pybullet
+
+            wpx, hpx = self.settings.image_width, self.settings.image_height
+            img = c.getCameraImage(wpx, hpx, self._view, self._proj, renderer=pybullet.ER_TINY_RENDERER,
+                                   flags=pybullet.ER_NO_SEGMENTATION_MASK, shadow=0)
             colour = np.asarray(img[2], dtype=np.uint8).reshape(hpx, wpx, 4)[:, :, :3]
             return height, colour
         return height
@@ -441,7 +485,7 @@ class BinWorld:
         tip_off = PALM_HALF[2] + FINGER_LEN  # base z - tip z
         x, y = cand.x_mm / 1000.0, cand.y_mm / 1000.0
         z_top = cand.top_mm / 1000.0 + CLEARANCE_ABOVE + tip_off
-        z_goal = cand.grasp_mm / 1000.0 + tip_off
+        z_goal = max(cand.grasp_mm - PAD_HALF_MM, 2.0) / 1000.0 + tip_off
         self._set_fingers(cand.opening_mm / 2000.0)
         self._teleport([x, y, z_top], orn)
         guard = self._move([x, y, z_top], [x, y, z_goal], orn, (z_top - z_goal) / DESCENT_SPEED, guard=True)
