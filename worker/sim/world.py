@@ -361,7 +361,9 @@ class BinWorld:
         c = self.client
         for i, b in enumerate(self.bodies):
             pos, orn = c.getBasePositionAndOrientation(b)
-            if not all(math.isfinite(x) for x in (*pos, *orn)) or math.hypot(*pos) > WORLD_RADIUS or pos[2] < -0.5:
+            v, wv = c.getBaseVelocity(b)
+            finite = all(math.isfinite(x) for x in (*pos, *orn, *v, *wv))
+            if not finite or math.hypot(*pos) > WORLD_RADIUS or pos[2] < -0.5 or math.hypot(*v) > MAX_SPEED:
                 self.refill(b, len(out))
                 out.append(i)
         return out

@@ -1,0 +1,105 @@
+"""The grasp-detection pipeline on hand-built height maps (no physics)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from shared.errors import SearchSpaceError
+from worker.sim.pipeline import DEFAULT_POINT, GraspParams, ImageGeometry, detect
+from worker.sim.raster import box_triangles, rasterize_max, split_long_edges
+
+H, W, PX = 120, 160, 2.0  # a 320 x 240 mm view at 2 mm per pixel, centred on the origin
+
+
+def _geo() -> ImageGeometry:
+    return ImageGeometry(-W * PX / 2, H * PX / 2, PX, (0.0, 0.0), np.ones((H, W), bool))
+
+
+def _block(cx: float, cy: float, lx: float, ly: float, h: float, yaw: float = 0.0) -> np.ndarray:
+    """Height map (mm) of one rectangular block lying on the floor."""
+    g = _geo()
+    rr, cc = np.mgrid[0:H, 0:W]
+    x = g.x0_mm + (cc + 0.5) * PX - cx
+    y = g.y0_mm - (rr + 0.5) * PX - cy
+    a = x * math.cos(yaw) + y * math.sin(yaw)
+    b = -x * math.sin(yaw) + y * math.cos(yaw)
+    return np.where((np.abs(a) <= lx / 2) & (np.abs(b) <= ly / 2), h, 0.0)
+
+
+def _params(**kw: float) -> GraspParams:
+    return GraspParams.from_point({**DEFAULT_POINT, **kw})
+
+
+def test_default_point_is_the_box_centre() -> None:
+    assert DEFAULT_POINT["p3"] == pytest.approx(58.0) and DEFAULT_POINT["p7"] == pytest.approx(165.0)
+
+
+def test_block_gives_a_centred_grasp_across_its_short_side() -> None:
+    hm = _block(20.0, -10.0, 100.0, 30.0, 25.0, yaw=0.3)
+    det = detect(hm, _geo(), _params(p3=50.0, p6=30.0, p1=0.0))
+    best = det.best
+    assert best is not None
+    assert best.top_mm == pytest.approx(25.0, abs=1.0)
+    assert math.hypot(best.x_mm - 20.0, best.y_mm + 10.0) < 25.0
+    # closing axis is perpendicular to the long axis (yaw 0.3 rad): 0.3 + pi/2 modulo pi
+    diff = (best.yaw_rad - (0.3 + math.pi / 2) + math.pi / 2) % math.pi - math.pi / 2
+    assert abs(diff) < math.radians(10)
+
+
+def test_yaw_offset_turns_the_grasp() -> None:
+    hm = _block(0.0, 0.0, 100.0, 30.0, 25.0)
+    a = detect(hm, _geo(), _params(p3=60.0, p1=0.0)).best
+    b = detect(hm, _geo(), _params(p3=60.0, p1=15.0)).best
+    assert a is not None and b is not None
+    d = (b.yaw_rad - a.yaw_rad + math.pi / 2) % math.pi - math.pi / 2
+    assert d == pytest.approx(math.radians(15), abs=1e-6)
+
+
+def test_opening_narrower_than_the_object_is_rejected() -> None:
+    hm = _block(0.0, 0.0, 100.0, 40.0, 30.0)
+    det = detect(hm, _geo(), _params(p3=20.0))
+    assert det.best is None
+    assert det.rejected and "finger collision" in det.rejected[0][2]
+
+
+def test_search_radius_limits_where_peaks_are_looked_for() -> None:
+    hm = _block(120.0, 60.0, 40.0, 20.0, 20.0)  # 134 mm from the centre
+    assert detect(hm, _geo(), _params(p7=100.0, p3=40.0)).best is None
+    assert detect(hm, _geo(), _params(p7=200.0, p3=40.0)).best is not None
+
+
+def test_depth_sets_the_pad_height() -> None:
+    hm = _block(0.0, 0.0, 60.0, 30.0, 40.0)
+    best = detect(hm, _geo(), _params(p3=60.0, p4=12.0)).best
+    assert best is not None and best.grasp_mm == pytest.approx(best.top_mm - 12.0)
+
+
+def test_from_point_validates() -> None:
+    with pytest.raises(SearchSpaceError):
+        GraspParams.from_point({**DEFAULT_POINT, "p2": 100.0})
+
+
+def test_rasteriser_draws_top_faces_only_and_keeps_the_highest() -> None:
+    out = np.zeros((H, W))
+    low = box_triangles(np.array([0.05, 0.05, 0.01]), np.array([0.0, 0.0, 0.01]))  # top at 20 mm
+    high = box_triangles(np.array([0.01, 0.01, 0.02]), np.array([0.0, 0.0, 0.02]))  # top at 40 mm
+    rasterize_max(np.concatenate([low, high]), (H, W), -W * PX / 2, H * PX / 2, PX, out)
+    assert out[H // 2, W // 2] == pytest.approx(40.0)
+    assert out[H // 2, W // 2 + 15] == pytest.approx(20.0)  # 30 mm off centre: only the low box
+    assert out[0, 0] == 0.0
+    # a downward-facing copy draws nothing
+    flipped = np.concatenate([low, high])[:, ::-1, :]
+    empty = rasterize_max(flipped, (H, W), -W * PX / 2, H * PX / 2, PX, np.zeros((H, W)))
+    assert empty.max() == 0.0
+
+
+def test_split_long_edges_keeps_the_surface() -> None:
+    tri = np.array([[[0, 0, 0], [100, 0, 0], [0, 3, 0]]], float)
+    parts = split_long_edges(tri, 10.0)
+    edges = np.linalg.norm(parts - np.roll(parts, 1, axis=1), axis=2)
+    assert edges.max() <= 10.0 + 1e-9
+    area = 0.5 * np.abs(np.cross(parts[:, 1] - parts[:, 0], parts[:, 2] - parts[:, 0])[:, 2]).sum()
+    assert area == pytest.approx(150.0)

@@ -1,0 +1,166 @@
+"""The PyBullet simulator, really run (DIRECT mode), on small settings to stay fast."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from shared.errors import MeshError, SearchSpaceError, UnknownObjectError
+from shared.evaluation import AttemptStatus, EvalRequest, EvalStatus, SimSettings
+from shared.objects import ObjectSpec
+from worker.sim import DEFAULT_POINT, BinPickingSim, GraspParams, evaluate
+from worker.sim.assets import merge_pieces, prepare_assets
+
+SMALL = SimSettings(attempts=3, n_instances=4)
+#: a point that picks the test box well (opening wider than the box, pads mid-height)
+GOOD = {**DEFAULT_POINT, "p3": 75.0, "p4": 15.0, "p7": 200.0}
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("BOFARM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory: pytest.TempPathFactory) -> tuple[ObjectSpec, Path]:
+    path = tmp_path_factory.mktemp("mesh") / "block.obj"
+    trimesh.creation.box([0.07, 0.045, 0.03]).export(path)
+    sha = hashlib.sha256(path.read_bytes()).hexdigest()
+    return ObjectSpec(name="block", mass_kg=0.08, friction=0.6, mesh_sha256=sha), path
+
+
+def _req(spec: ObjectSpec, params: dict[str, float], seed: int = 3, settings: SimSettings = SMALL) -> EvalRequest:
+    return EvalRequest(object_name=spec.name, params=params, seed=seed, settings=settings)
+
+
+def test_small_evaluation_end_to_end(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    out = evaluate(_req(spec, GOOD), spec, path)
+    assert out.status is EvalStatus.OK
+    assert len(out.attempts) == SMALL.attempts
+    assert [a.index for a in out.attempts] == list(range(SMALL.attempts))
+    expected = 100.0 * sum(a.value for a in out.attempts) / SMALL.attempts
+    assert out.score == pytest.approx(expected)
+    assert out.settings_fingerprint == SMALL.fingerprint()
+    assert out.cpu_s > 0 and out.wall_s > 0
+    assert all(a.reason for a in out.attempts)
+    # the point is a good one for this block: something is picked
+    assert any(a.status in (AttemptStatus.DELIVERED, AttemptStatus.DROPPED) for a in out.attempts), out.attempts
+
+
+def test_same_inputs_give_a_bit_identical_score(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    a = evaluate(_req(spec, GOOD, seed=11), spec, path)
+    b = evaluate(_req(spec, GOOD, seed=11), spec, path)
+    assert a.score == b.score
+    assert [(x.status, x.reason, x.sim_time_s) for x in a.attempts] == [
+        (x.status, x.reason, x.sim_time_s) for x in b.attempts
+    ]
+
+
+def test_parameters_change_the_outcome(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    # a 16 mm opening cannot pass around a 45 mm block: every finger lands on it
+    narrow = evaluate(_req(spec, {**GOOD, "p3": 16.0}), spec, path)
+    assert narrow.score == 0.0
+    assert all(a.status in (AttemptStatus.NO_CANDIDATE, AttemptStatus.MISSED) for a in narrow.attempts)
+
+
+@pytest.mark.parametrize(
+    "params, match",
+    [
+        ({k: v for k, v in DEFAULT_POINT.items() if k != "p3"}, "missing"),
+        ({**DEFAULT_POINT, "p3": 150.0}, "outside its bounds"),
+        ({**DEFAULT_POINT, "p10": 1.0}, "unknown"),
+    ],
+)
+def test_bad_parameters_fail_before_any_simulation(
+    box: tuple[ObjectSpec, Path], params: dict[str, float], match: str, tmp_path: Path
+) -> None:
+    spec, _ = box
+    # the mesh path does not even exist: validation must come first
+    with pytest.raises(SearchSpaceError, match=match):
+        evaluate(_req(spec, params), spec, tmp_path / "nothing.obj")
+
+
+def test_request_for_another_object_is_refused(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    req = EvalRequest(object_name="teapot", params=DEFAULT_POINT, seed=0, settings=SMALL)
+    with pytest.raises(UnknownObjectError, match="teapot"):
+        evaluate(req, spec, path)
+
+
+def test_bad_meshes_are_refused(box: tuple[ObjectSpec, Path], tmp_path: Path) -> None:
+    spec, _ = box
+    empty = tmp_path / "empty.obj"
+    empty.write_text("")
+    with pytest.raises(MeshError, match="empty"):
+        evaluate(_req(spec, DEFAULT_POINT), spec, empty)
+    garbage = tmp_path / "garbage.obj"
+    garbage.write_text("this is not a mesh\n")
+    with pytest.raises(MeshError):
+        evaluate(_req(spec, DEFAULT_POINT), spec, garbage)
+    huge = tmp_path / "huge.obj"
+    trimesh.creation.box([70.0, 45.0, 30.0]).export(huge)  # millimetres, not metres
+    with pytest.raises(MeshError, match="metres"):
+        evaluate(_req(spec, DEFAULT_POINT), spec, huge)
+    flat = tmp_path / "flat.obj"
+    flat.write_text("v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0.05 0.05 0\nf 1 2 3\nf 2 4 3\n")
+    with pytest.raises(MeshError):
+        evaluate(_req(spec, DEFAULT_POINT), spec, flat)
+
+
+def test_physics_blow_up_fails_the_attempt_and_the_heap_recovers(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    params = GraspParams.from_point(GOOD)
+    with BinPickingSim(spec, path, SMALL, seed=5) as sim:
+        w = sim.world
+        w.client.resetBasePositionAndOrientation(w.bodies[1], [40.0, 0.0, 0.2], [0, 0, 0, 1])
+        rec = sim.attempt(0, params)
+        assert rec.outcome.status is AttemptStatus.PHYSICS_ERROR
+        assert "escaped" in (rec.outcome.reason or "")
+        assert w.in_bin(w.bodies[1])  # dropped back into the bin
+        nxt = sim.attempt(1, params)
+        assert nxt.outcome.status is not AttemptStatus.PHYSICS_ERROR
+
+
+def test_nan_pose_is_a_physics_error(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    with BinPickingSim(spec, path, SMALL, seed=5) as sim:
+        w = sim.world
+        w.client.resetBaseVelocity(w.bodies[0], [math.nan, 0.0, 0.0], [0, 0, 0])
+        rec = sim.attempt(0, GraspParams.from_point(GOOD))
+        assert rec.outcome.status is AttemptStatus.PHYSICS_ERROR
+        assert "non-finite" in (rec.outcome.reason or "")
+
+
+def test_time_limit_gives_a_timeout_outcome(box: tuple[ObjectSpec, Path]) -> None:
+    spec, path = box
+    settings = SimSettings(attempts=50, n_instances=4, time_limit_s=0.05)
+    out = evaluate(_req(spec, GOOD, settings=settings), spec, path)
+    assert out.status is EvalStatus.TIMEOUT
+    assert out.score is None
+    assert "time limit" in (out.failure_reason or "")
+    assert out.wall_s < 30
+
+
+def test_decomposition_is_cached_by_content(box: tuple[ObjectSpec, Path], tmp_path: Path) -> None:
+    _, path = box
+    a = prepare_assets(path, 6, root=tmp_path)
+    b = prepare_assets(path, 6, root=tmp_path)
+    assert a == b and a.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert 1 <= len(a.hull_files) <= 6
+    assert a.extents_m == pytest.approx((0.07, 0.045, 0.03), abs=1e-6)
+
+
+def test_merge_pieces_respects_the_limit() -> None:
+    rng = np.random.default_rng(0)
+    pieces = [rng.random((10, 3)) * 0.01 + i * 0.02 for i in range(9)]
+    merged = merge_pieces(pieces, 4)
+    assert len(merged) == 4
+    assert sum(len(p) for p in merged) == 90  # every vertex kept in some hull
