@@ -44,7 +44,6 @@ FINGER_LEN = 0.08
 PALM_HALF = (0.07, 0.02, 0.01)
 MAX_HALF_OPENING = 0.052
 FINGER_FRICTION = 1.0
-SQUEEZE_MM = 4.0  # after contact, the fingers' common target lies this far inside the object
 PARK = (0.0, 1.5, 1.0)  # where the gripper waits, far outside the camera view
 #: motion profile
 DESCENT_SPEED = 0.25  # m/s
@@ -492,10 +491,9 @@ class BinWorld:
         self._teleport([x, y, z_top], orn)
         guard = self._move([x, y, z_top], [x, y, z_goal], orn, (z_top - z_goal) / DESCENT_SPEED, guard=True)
         base, _ = c.getBasePositionAndOrientation(self.gripper)
-        # close: both fingers at the closing speed, force-limited to the grip force, until both
-        # touch the same object; then both hold a common target just inside it (a parallel jaw's
-        # fingers move together), still limited to the grip force: they squeeze with force_n
-        # and slide when the load on the friction exceeds it.
+        # close: both fingers keep closing at the closing speed with a motor force limited to the
+        # grip force, so they squeeze with force_n for as long as the grasp lasts; objects slide
+        # when the load on the friction exceeds what that squeeze holds.
         for j in (0, 1):
             c.setJointMotorControl2(self.gripper, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED,
                                     force=force_n)
@@ -504,10 +502,6 @@ class BinWorld:
             if self._held_bodies():
                 self.step(2)
                 break
-        q = 0.5 * (c.getJointState(self.gripper, 0)[0] + c.getJointState(self.gripper, 1)[0])
-        for j in (0, 1):
-            c.setJointMotorControl2(self.gripper, j, pybullet.POSITION_CONTROL, targetPosition=q - SQUEEZE_MM / 1000,
-                                    force=force_n)
         held0 = self._held_bodies()
         pre_z = {b: c.getBasePositionAndOrientation(b)[0][2] for b in self.bodies}
         lifted = [base[0], base[1], base[2] + LIFT_HEIGHT]
@@ -548,11 +542,15 @@ class BinWorld:
         return GraspResult("delivered", f"held ({1000 * slip:.0f} mm slip)", body, sim_t())
 
     def _relative(self, body: int) -> np.ndarray:
-        g, go = self.client.getBasePositionAndOrientation(self.gripper)
-        b, _ = self.client.getBasePositionAndOrientation(body)
-        inv_p, inv_o = self.client.invertTransform(g, go)
-        rel, _ = self.client.multiplyTransforms(inv_p, inv_o, b, [0, 0, 0, 1])
-        return np.asarray(rel, float)
+        """Position of ``body`` in the frame of the fingers' midpoint (the two fingers are not
+        coupled, so a held object may travel sideways with both: that is not a slip)."""
+        c = self.client
+        g, go = c.getBasePositionAndOrientation(self.gripper)
+        b, _ = c.getBasePositionAndOrientation(body)
+        inv_p, inv_o = c.invertTransform(g, go)
+        rel, _ = c.multiplyTransforms(inv_p, inv_o, b, [0, 0, 0, 1])
+        mid = 0.5 * (c.getJointState(self.gripper, 0)[0] - c.getJointState(self.gripper, 1)[0])
+        return np.asarray(rel, float) - np.array([mid, 0.0, 0.0])
 
     def release_to_deposit(self, body: int) -> None:
         """Carry a delivered object kinematically (nothing touches) into the deposit box."""

@@ -1,0 +1,224 @@
+"""Does the simulator's landscape have the structure meta-learning needs?
+
+For every catalogue object, evaluate the same K random parameter sets (fixed seeds; parameter
+set i always uses evaluation seed 1000 + i) and report, for each similar pair (catalogue
+``pairs()``) and each dissimilar pair (``dissimilar_pairs()`` and every cross-family pair):
+the Spearman rank correlation of the two objects' scores and the overlap of their top-35 %
+sets (|A ∩ B| / |A|; chance level 0.35). Also: the default point's score mean ± sd per object
+over several seeds, and per object the parameters whose Spearman correlation with the score
+is strongest (which parameters matter for which object).
+
+Usage (CPU heavy; run it niced, in the background):
+
+    nice -n 10 python benchmarks/sim_landscape.py --k 100 --attempts 8 --instances 8 --procs 2 \
+        --out benchmarks/results/sim_landscape
+
+Results are appended per evaluation to ``OUT.jsonl`` (a rerun resumes) and summarised in
+``OUT.md``. Reduced attempts/instances make it affordable; they are printed with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from shared import catalogue as C  # noqa: E402
+from shared.evaluation import EvalRequest, SimSettings  # noqa: E402
+from shared.space import DEFAULT_SPACE  # noqa: E402
+
+MESH_DIR = Path(os.environ.get("BOFARM_CACHE_DIR", Path.home() / ".cache" / "bofarm")) / "catalogue-meshes"
+
+
+def param_sets(k: int, seed: int) -> list[dict[str, float]]:
+    u = np.random.default_rng(seed).random((k, DEFAULT_SPACE.dim))
+    x = DEFAULT_SPACE.from_unit(u)
+    return [{n: float(round(v, 4)) for n, v in zip(DEFAULT_SPACE.names, row)} for row in x]
+
+
+def _job(args: tuple[str, str, dict[str, float], int, dict]) -> dict:
+    from worker.sim import evaluate
+
+    name, tag, params, seed, settings = args
+    spec = C.get(name)
+    mesh = C.write_mesh(name, MESH_DIR)
+    out = evaluate(EvalRequest(object_name=name, params=params, seed=seed, settings=SimSettings(**settings)),
+                   spec, mesh)
+    return {"object": name, "tag": tag, "seed": seed, "status": out.status.value, "score": out.score,
+            "cpu_s": out.cpu_s}
+
+
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    if np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
+
+
+def top_set(scores: np.ndarray, frac: float, rng_seed: int = 0) -> set[int]:
+    """Indices of the best ``frac`` of scores; ties broken by a fixed random order."""
+    k = max(1, int(round(frac * len(scores))))
+    tieb = np.random.default_rng(rng_seed).random(len(scores))
+    order = np.lexsort((tieb, -scores))
+    return set(int(i) for i in order[:k])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--k", type=int, default=100)
+    ap.add_argument("--attempts", type=int, default=8)
+    ap.add_argument("--instances", type=int, default=8)
+    ap.add_argument("--default-seeds", type=int, default=6)
+    ap.add_argument("--procs", type=int, default=2)
+    ap.add_argument("--param-seed", type=int, default=2026)
+    ap.add_argument("--objects", nargs="*", default=None, help="default: every built-in catalogue object")
+    ap.add_argument("--out", default="benchmarks/results/sim_landscape")
+    args = ap.parse_args()
+
+    settings = {"attempts": args.attempts, "n_instances": args.instances}
+    objects = args.objects or C.names()
+    sets = param_sets(args.k, args.param_seed)
+    default = {p.name: (p.lo + p.hi) / 2 for p in DEFAULT_SPACE.parameters}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    jl = out.with_suffix(".jsonl")
+    done: dict[tuple[str, str], dict] = {}
+    if jl.exists():
+        for line in jl.read_text().splitlines():
+            r = json.loads(line)
+            done[(r["object"], r["tag"])] = r
+    jobs = []
+    for name in objects:
+        for i, p in enumerate(sets):
+            if (name, f"r{i}") not in done:
+                jobs.append((name, f"r{i}", p, 1000 + i, settings))
+        for s in range(args.default_seeds):
+            if (name, f"d{s}") not in done:
+                jobs.append((name, f"d{s}", default, 5000 + s, settings))
+    print(f"{len(jobs)} evaluations to run ({len(done)} already done), settings {settings}", flush=True)
+    for name in objects:  # decompose every mesh once, before the pool forks
+        from worker.sim.assets import prepare_assets
+
+        prepare_assets(C.write_mesh(name, MESH_DIR), SimSettings().max_convex_pieces)
+    t0 = time.time()
+    with open(jl, "a") as f, ProcessPoolExecutor(max_workers=args.procs) as pool:
+        for n, r in enumerate(pool.map(_job, jobs, chunksize=4)):
+            done[(r["object"], r["tag"])] = r
+            f.write(json.dumps(r) + "\n")
+            f.flush()
+            if n % 50 == 0:
+                print(f"{n}/{len(jobs)} {time.time() - t0:.0f}s", flush=True)
+    report(done, objects, args, settings)
+
+
+def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse.Namespace, settings: dict) -> None:
+    k = args.k
+    S = {}
+    for name in objects:
+        v = [done.get((name, f"r{i}"), {}).get("score") for i in range(k)]
+        S[name] = np.array([x if x is not None else np.nan for x in v], float)
+    fam = {n: C.get(n).family for n in objects}
+    lines = [
+        "# Simulator landscape: do similar objects share good parameter regions?",
+        "",
+        f"`python benchmarks/sim_landscape.py --k {k} --attempts {args.attempts} --instances {args.instances}` "
+        f"— {k} random parameter sets (uniform in the default box, seed {args.param_seed}); set i uses "
+        f"evaluation seed 1000+i on every object. Reduced settings for cost: {settings} "
+        "(dt 1/120 s, 10 solver iterations, ≤6 convex pieces otherwise as default).",
+        "",
+        "## Similar pairs",
+        "",
+        "| target | known | Spearman ρ | top-35 % overlap | mean score (target / known) |",
+        "|---|---|---|---|---|",
+    ]
+    sim_rho, sim_ov = [], []
+    for a, b in C.pairs():
+        if a not in S or b not in S:
+            continue
+        ok = ~np.isnan(S[a]) & ~np.isnan(S[b])
+        rho = spearman(S[a][ok], S[b][ok])
+        ov = len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35)))
+        sim_rho.append(rho)
+        sim_ov.append(ov)
+        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} | {np.nanmean(S[a]):.1f} / {np.nanmean(S[b]):.1f} |")
+    lines += ["", "## Dissimilar pairs (fixed list)", "", "| target | other | Spearman ρ | top-35 % overlap |",
+              "|---|---|---|---|"]
+    dis_rho, dis_ov = [], []
+    for a, b in C.dissimilar_pairs():
+        if a not in S or b not in S:
+            continue
+        ok = ~np.isnan(S[a]) & ~np.isnan(S[b])
+        rho = spearman(S[a][ok], S[b][ok])
+        ov = len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35)))
+        dis_rho.append(rho)
+        dis_ov.append(ov)
+        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} |")
+    cross_rho, cross_ov = [], []
+    for a, b in combinations(objects, 2):
+        if fam[a] is not None and fam[a] == fam[b]:
+            continue
+        ok = ~np.isnan(S[a]) & ~np.isnan(S[b])
+        r = spearman(S[a][ok], S[b][ok])
+        if not math.isnan(r):
+            cross_rho.append(r)
+            cross_ov.append(len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35))))
+
+    def ms(x: list[float]) -> str:
+        x = [v for v in x if not math.isnan(v)]
+        return f"{np.mean(x):.2f} ± {np.std(x):.2f} (n={len(x)})" if x else "n/a"
+
+    lines += [
+        "",
+        "## Summary",
+        "",
+        "| group | Spearman ρ (mean ± sd) | top-35 % overlap (mean ± sd; chance 0.35) |",
+        "|---|---|---|",
+        f"| similar pairs | {ms(sim_rho)} | {ms(sim_ov)} |",
+        f"| dissimilar pairs (fixed list) | {ms(dis_rho)} | {ms(dis_ov)} |",
+        f"| every cross-family pair | {ms(cross_rho)} | {ms(cross_ov)} |",
+        "",
+        "## Per object: default point and which parameters matter",
+        "",
+        "Default point = centre of the default box, "
+        f"{args.default_seeds} seeds. 'Matters': the parameters with the largest |Spearman ρ| between the "
+        "parameter value and the score over the random sets (sign = direction).",
+        "",
+        "| object | family | default score mean ± sd | random-set mean / max | strongest parameters |",
+        "|---|---|---|---|---|",
+    ]
+    sets = param_sets(k, args.param_seed)
+    X = np.array([[p[n] for n in DEFAULT_SPACE.names] for p in sets])
+    for name in objects:
+        d = [done.get((name, f"d{s}"), {}).get("score") for s in range(args.default_seeds)]
+        d = [x for x in d if x is not None]
+        y = S[name]
+        ok = ~np.isnan(y)
+        imp = []
+        for j, pn in enumerate(DEFAULT_SPACE.names):
+            r = spearman(X[ok, j], y[ok])
+            if not math.isnan(r):
+                imp.append((abs(r), pn, r))
+        imp.sort(reverse=True)
+        top = ", ".join(f"{pn} {r:+.2f}" for _, pn, r in imp[:3])
+        dm = f"{np.mean(d):.1f} ± {np.std(d):.1f}" if d else "n/a"
+        lines.append(f"| {name} | {fam[name] or '—'} | {dm} | {np.nanmean(y):.1f} / {np.nanmax(y):.0f} | {top} |")
+    cpu = [r["cpu_s"] for r in done.values() if r.get("cpu_s")]
+    lines += ["", f"{len(cpu)} evaluations, median CPU {np.median(cpu):.2f} s each (reduced settings)."]
+    text = "\n".join(lines) + "\n"
+    Path(args.out).with_suffix(".md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
