@@ -111,6 +111,22 @@ def _stdout_to(path: Path):
             os.close(saved)
 
 
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send C-level prints to stdout (PyBullet's banner, ``argv[0]=``) to stderr instead, so a
+    command's stdout (``farm sim eval --json``) stays clean."""
+    import sys
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def _read_obj_pieces(path: Path) -> list[np.ndarray]:
     """Vertices ``(k, 3)`` of each ``o`` group of a V-HACD output OBJ."""
     pieces: list[list[list[float]]] = []
@@ -173,8 +189,10 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
 
     Raises :class:`MeshError` for a bad mesh (before anything is simulated).
     """
-    import pybullet
     import trimesh
+
+    with stdout_to_stderr():
+        import pybullet
 
     sha = sha256_file(mesh_file)
     base = (root or cache_dir()) / "sim" / f"{sha}-{max_pieces}-v{CACHE_VERSION}"

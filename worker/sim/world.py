@@ -119,10 +119,13 @@ class BinWorld:
     def create(
         cls, spec: ObjectSpec, assets: ObjectAssets, settings: SimSettings, seed: int, deadline: float
     ) -> BinWorld:
-        import pybullet
-        from pybullet_utils import bullet_client
+        from worker.sim.assets import stdout_to_stderr
 
-        client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        with stdout_to_stderr():
+            import pybullet
+            from pybullet_utils import bullet_client
+
+            client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline))
         c = client
         c.resetSimulation()
