@@ -74,7 +74,7 @@ def top_set(scores: np.ndarray, frac: float, rng_seed: int = 0) -> set[int]:
     return set(int(i) for i in order[:k])
 
 
-def main() -> None:
+def main() -> None:  # noqa: C901
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--k", type=int, default=100)
     ap.add_argument("--attempts", type=int, default=8)
@@ -84,6 +84,7 @@ def main() -> None:
     ap.add_argument("--param-seed", type=int, default=2026)
     ap.add_argument("--objects", nargs="*", default=None, help="default: every built-in catalogue object")
     ap.add_argument("--out", default="benchmarks/results/sim_landscape")
+    ap.add_argument("--report-only", action="store_true", help="summarise what OUT.jsonl holds, run nothing")
     args = ap.parse_args()
 
     settings = {"attempts": args.attempts, "n_instances": args.instances}
@@ -98,22 +99,28 @@ def main() -> None:
         for line in jl.read_text().splitlines():
             r = json.loads(line)
             done[(r["object"], r["tag"])] = r
+    # interleaved (set i on every object, then set i+1): a partial run still compares every
+    # pair on the same sets
     jobs = []
-    for name in objects:
-        for i, p in enumerate(sets):
-            if (name, f"r{i}") not in done:
-                jobs.append((name, f"r{i}", p, 1000 + i, settings))
-        for s in range(args.default_seeds):
+    for s in range(args.default_seeds):
+        for name in objects:
             if (name, f"d{s}") not in done:
                 jobs.append((name, f"d{s}", default, 5000 + s, settings))
+    for i, p in enumerate(sets):
+        for name in objects:
+            if (name, f"r{i}") not in done:
+                jobs.append((name, f"r{i}", p, 1000 + i, settings))
     print(f"{len(jobs)} evaluations to run ({len(done)} already done), settings {settings}", flush=True)
     for name in objects:  # decompose every mesh once, before the pool forks
         from worker.sim.assets import prepare_assets
 
         prepare_assets(C.write_mesh(name, MESH_DIR), SimSettings().max_convex_pieces)
     t0 = time.time()
+    if args.report_only:
+        report(done, objects, args, settings)
+        return
     with open(jl, "a") as f, ProcessPoolExecutor(max_workers=args.procs) as pool:
-        for n, r in enumerate(pool.map(_job, jobs, chunksize=4)):
+        for n, r in enumerate(pool.map(_job, jobs, chunksize=2)):
             done[(r["object"], r["tag"])] = r
             f.write(json.dumps(r) + "\n")
             f.flush()
@@ -125,6 +132,10 @@ def main() -> None:
 def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse.Namespace, settings: dict) -> None:
     k = args.k
     S = {}
+    # only the sets every object has finished (a partial run still compares like with like)
+    k = min(sum(1 for i in range(args.k) if (n, f"r{i}") in done) for n in objects)
+    while k > 0 and not all((n, f"r{k - 1}") in done for n in objects):
+        k -= 1
     for name in objects:
         v = [done.get((name, f"r{i}"), {}).get("score") for i in range(k)]
         S[name] = np.array([x if x is not None else np.nan for x in v], float)
@@ -132,8 +143,8 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
     lines = [
         "# Simulator landscape: do similar objects share good parameter regions?",
         "",
-        f"`python benchmarks/sim_landscape.py --k {k} --attempts {args.attempts} --instances {args.instances}` "
-        f"— {k} random parameter sets (uniform in the default box, seed {args.param_seed}); set i uses "
+        f"`python benchmarks/sim_landscape.py --k {args.k} --attempts {args.attempts} --instances {args.instances}` "
+        f"— {k} random parameter sets (of {args.k} asked)  (uniform in the default box, seed {args.param_seed}); set i uses "
         f"evaluation seed 1000+i on every object. Reduced settings for cost: {settings} "
         "(dt 1/120 s, 10 solver iterations, ≤6 convex pieces otherwise as default).",
         "",
@@ -197,7 +208,7 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         "| object | family | default score mean ± sd | random-set mean / max | strongest parameters |",
         "|---|---|---|---|---|",
     ]
-    sets = param_sets(k, args.param_seed)
+    sets = param_sets(args.k, args.param_seed)[:k]
     X = np.array([[p[n] for n in DEFAULT_SPACE.names] for p in sets])
     for name in objects:
         d = [done.get((name, f"d{s}"), {}).get("score") for s in range(args.default_seeds)]
