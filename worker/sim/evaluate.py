@@ -45,7 +45,11 @@ class BinPickingSim:
         self.assets = prepare_assets(Path(mesh_file), settings.max_convex_pieces)
         dl = deadline if deadline is not None else time.monotonic() + settings.time_limit_s
         self.world = BinWorld.create(obj, self.assets, settings, seed, dl)
-        self.world.build_heap()
+        try:
+            self.world.build_heap()
+        except BaseException:  # time limit / blow-up while settling: free the physics server
+            self.world.close()
+            raise
 
     def __enter__(self) -> BinPickingSim:
         return self

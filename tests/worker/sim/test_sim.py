@@ -164,3 +164,27 @@ def test_merge_pieces_respects_the_limit() -> None:
     merged = merge_pieces(pieces, 4)
     assert len(merged) == 4
     assert sum(len(p) for p in merged) == 90  # every vertex kept in some hull
+
+
+def test_catalogue_object_with_a_multi_piece_decomposition(tmp_path: Path) -> None:
+    from shared import catalogue
+
+    spec = catalogue.get("pipe_short")
+    mesh = catalogue.write_mesh("pipe_short", tmp_path)
+    assert len(prepare_assets(mesh, 6).hull_files) > 1  # a hollow pipe is not one convex hull
+    params = {**DEFAULT_POINT, "p4": 25.0}
+    out = evaluate(_req(spec, params, seed=2, settings=SimSettings(attempts=2, n_instances=3)), spec, mesh)
+    assert out.status is EvalStatus.OK and len(out.attempts) == 2
+
+
+@pytest.mark.slow
+def test_full_size_evaluation_on_catalogue_objects(tmp_path: Path) -> None:
+    """15 attempts on a heap of 10, as the farm runs it: every status is a real outcome."""
+    from shared import catalogue
+
+    for name in ("box_large", "elbow_small"):
+        spec = catalogue.get(name)
+        mesh = catalogue.write_mesh(name, tmp_path)
+        out = evaluate(EvalRequest(object_name=name, params=DEFAULT_POINT, seed=1), spec, mesh)
+        assert out.status is EvalStatus.OK and len(out.attempts) == 15
+        assert out.score is not None and 0.0 <= out.score <= 100.0
