@@ -188,3 +188,33 @@ def test_full_size_evaluation_on_catalogue_objects(tmp_path: Path) -> None:
         out = evaluate(EvalRequest(object_name=name, params=DEFAULT_POINT, seed=1), spec, mesh)
         assert out.status is EvalStatus.OK and len(out.attempts) == 15
         assert out.score is not None and 0.0 <= out.score <= 100.0
+
+
+def test_bit_identical_across_processes(box: tuple[ObjectSpec, Path]) -> None:
+    """Workers are separate processes: a fresh interpreter (other hash seed) gives the same result."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    spec, path = box
+    code = (
+        "import json, sys\n"
+        "from pathlib import Path\n"
+        "from shared.evaluation import EvalRequest\n"
+        "from shared.objects import ObjectSpec\n"
+        "from worker.sim import evaluate\n"
+        "spec = ObjectSpec.model_validate_json(sys.argv[1]); req = EvalRequest.model_validate_json(sys.argv[2])\n"
+        "o = evaluate(req, spec, Path(sys.argv[3]))\n"
+        "print(json.dumps([o.score, [(a.status.value, a.reason, a.sim_time_s) for a in o.attempts]]))\n"
+    )
+    req = _req(spec, GOOD, seed=21)
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    root = Path(__file__).resolve().parents[3]
+    res = subprocess.run([sys.executable, "-c", code, spec.model_dump_json(), req.model_dump_json(), str(path)],
+                         capture_output=True, text=True, timeout=300, env=env, cwd=root)
+    assert res.returncode == 0, res.stderr
+    there = json.loads(res.stdout.strip().splitlines()[-1])
+    here = evaluate(req, spec, path)
+    assert there[0] == here.score
+    assert [tuple(x) for x in there[1]] == [(a.status.value, a.reason, a.sim_time_s) for a in here.attempts]
