@@ -23,7 +23,7 @@ import numpy as np
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
-CACHE_VERSION = 2
+CACHE_VERSION = 4
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
@@ -111,6 +111,22 @@ def _stdout_to(path: Path):
             os.close(saved)
 
 
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Send C-level prints to stdout (PyBullet's banner, ``argv[0]=``) to stderr instead, so a
+    command's stdout (``farm sim eval --json``) stays clean."""
+    import sys
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def _read_obj_pieces(path: Path) -> list[np.ndarray]:
     """Vertices ``(k, 3)`` of each ``o`` group of a V-HACD output OBJ."""
     pieces: list[list[list[float]]] = []
@@ -156,18 +172,9 @@ def merge_pieces(pieces: list[np.ndarray], max_pieces: int) -> list[np.ndarray]:
     return pieces
 
 
-#: TinyRenderer's cost grows with each triangle's screen bounding box; long slivers (a tube's
-#: sides) cost far more than their area. Split edges longer than this (m) for the visual mesh.
-RENDER_MAX_EDGE_M = 0.012
-
-
 def _render_mesh(mesh):  # trimesh.Trimesh -> trimesh.Trimesh
-    """The visual (rendered) mesh: ``mesh`` with long edges subdivided (same surface)."""
-    import trimesh
-    from trimesh import remesh
-
-    v, f = remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=RENDER_MAX_EDGE_M, max_iter=8)
-    return trimesh.Trimesh(vertices=v, faces=f, process=False)
+    """The visual (rendered) mesh: ``mesh`` as is (see docs/simulator.md, rendering cost)."""
+    return mesh
 
 
 def _write_hull_obj(points: np.ndarray, path: Path) -> None:
@@ -182,8 +189,10 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
 
     Raises :class:`MeshError` for a bad mesh (before anything is simulated).
     """
-    import pybullet
     import trimesh
+
+    with stdout_to_stderr():
+        import pybullet
 
     sha = sha256_file(mesh_file)
     base = (root or cache_dir()) / "sim" / f"{sha}-{max_pieces}-v{CACHE_VERSION}"
@@ -207,7 +216,7 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
             str(tmp / "vhacd.obj"),
             str(tmp / "vhacd.log"),
             resolution=VHACD_RESOLUTION,
-            maxNumVerticesPerCH=32,
+            maxNumVerticesPerCH=64,
             concavity=0.0025,
         )
     pieces = _read_obj_pieces(tmp / "vhacd.obj") if (tmp / "vhacd.obj").is_file() else []
