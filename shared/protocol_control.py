@@ -226,11 +226,30 @@ class ControlClient:
     Every failure to reach the coordinator is a :class:`TransportError` that says so plainly.
     """
 
-    def __init__(self, connect: str = DEFAULT_CONNECT, timeout_s: float = 5.0, connect_timeout_s: float = 1.5) -> None:
+    def __init__(
+        self,
+        connect: str = DEFAULT_CONNECT,
+        timeout_s: float = 5.0,
+        connect_timeout_s: float = 1.5,
+        security: Any = None,
+    ) -> None:
         self.connect = connect
         self.timeout_s = timeout_s
         self.connect_timeout_s = connect_timeout_s
+        self.security = security  # shared.security.SecurityConfig or None (plain)
         self._session: Any = None
+
+    def transport(self) -> Any:
+        """The client's :class:`shared.transport.TransportConfig`."""
+        from shared.transport import TransportConfig
+
+        kw: dict[str, Any] = {"connect_timeout_s": self.connect_timeout_s}
+        if self.security is not None:
+            kw["security"] = self.security
+        try:
+            return TransportConfig.client(self.connect, **kw)
+        except ValueError as e:
+            raise TransportError(f"bad coordinator endpoint {self.connect!r}: {e}") from e
 
     def _no_answer(self, detail: str = "") -> TransportError:
         return NoReplyError(
@@ -239,12 +258,9 @@ class ControlClient:
         )
 
     def open(self) -> ControlClient:
-        from shared.transport import TransportConfig, open_session
+        from shared.transport import open_session
 
-        try:
-            cfg = TransportConfig.client(self.connect, connect_timeout_s=self.connect_timeout_s)
-        except ValueError as e:
-            raise TransportError(f"bad coordinator endpoint {self.connect!r}: {e}") from e
+        cfg = self.transport()
         try:
             self._session = open_session(cfg)
         except TransportError as e:

@@ -27,16 +27,36 @@ ConnectOpt = Annotated[
         help="The coordinator's Zenoh endpoint (or $BOFARM_CONNECT).",
     ),
 ]
+SecurityOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--security",
+        envvar="BOFARM_SECURITY",
+        help="Security config (TLS, user/password; YAML/JSON, docs/security.md) or $BOFARM_SECURITY.",
+    ),
+]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON for scripts instead of tables.")]
 TimeoutOpt = Annotated[float, typer.Option("--timeout", min=0.1, help="Seconds to wait for the coordinator's reply.")]
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-def _request(connect: str, msg: Any, timeout: float) -> Any:
+def _security(path: Path | None) -> Any:
+    if path is None:
+        return None
+    from shared.security import SecurityConfig
+
+    return SecurityConfig.from_file(path)
+
+
+def _client(connect: str, timeout: float, security: Path | None) -> Any:
     from shared.protocol_control import ControlClient
 
-    with ControlClient(connect, timeout_s=timeout) as client:
+    return ControlClient(connect, timeout_s=timeout, security=_security(security))
+
+
+def _request(connect: str, msg: Any, timeout: float, security: Path | None = None) -> Any:
+    with _client(connect, timeout, security) as client:
         return client.request(msg)
 
 
@@ -219,6 +239,7 @@ def register(app: typer.Typer) -> None:
         proposal_threads: Annotated[
             int, typer.Option("--proposal-threads", min=1, max=64, help="Threads computing BO proposals (GP + CMA-ES).")
         ] = 1,
+        security: SecurityOpt = None,
     ) -> None:
         """Run the coordinator (Zenoh router, memory owner, BO runs, scheduling).
 
@@ -236,10 +257,15 @@ def register(app: typer.Typer) -> None:
         from coordinator.service import CoordinatorConfig, CoordinatorService
         from shared.transport import Mode, TransportConfig
 
+        sec: dict[str, Any] = {}
+        if security is not None:
+            sec["security"] = _security(security)
         if connect:
-            transport = TransportConfig(mode=Mode.CLIENT, connect=tuple(connect), listen=tuple(listen or ()), connect_timeout_s=None)
+            transport = TransportConfig(
+                mode=Mode.CLIENT, connect=tuple(connect), listen=tuple(listen or ()), connect_timeout_s=None, **sec
+            )
         else:
-            transport = TransportConfig.router(listen or ["tcp/0.0.0.0:7447"])
+            transport = TransportConfig.router(listen or ["tcp/0.0.0.0:7447"], **sec)
         svc = CoordinatorService(
             str(db),
             transport,
@@ -274,6 +300,7 @@ def register(app: typer.Typer) -> None:
         json_out: JsonOpt = False,
         timeout: TimeoutOpt = 10.0,
         check: Annotated[bool, typer.Option("--check", help="Only validate the file locally; submit nothing.")] = False,
+        security: SecurityOpt = None,
     ) -> None:
         """Queue a campaign on the running coordinator and print its id.
 
@@ -295,7 +322,9 @@ def register(app: typer.Typer) -> None:
                 "(objects checked against the built-in catalogue; the coordinator also knows its memory's objects)"
             )
             return
-        reply = _request(connect, SubmitRequest(text=file.read_text(), format=format_of(file), filename=str(file)), timeout)
+        reply = _request(
+            connect, SubmitRequest(text=file.read_text(), format=format_of(file), filename=str(file)), timeout, security
+        )
         if json_out:
             typer.echo(reply.model_dump_json())
             if not reply.ok:
@@ -313,6 +342,7 @@ def register(app: typer.Typer) -> None:
         connect: ConnectOpt = DEFAULT_CONNECT,
         json_out: JsonOpt = False,
         timeout: TimeoutOpt = 5.0,
+        security: SecurityOpt = None,
     ) -> None:
         """Show campaigns, their runs (phase, iteration, best so far) and the workers.
 
@@ -323,10 +353,10 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
         from rich.live import Live
 
-        from shared.protocol_control import ControlClient, StatusRequest
+        from shared.protocol_control import StatusRequest
 
         req = StatusRequest(campaign_id=campaign_id)
-        with ControlClient(connect, timeout_s=timeout) as client:
+        with _client(connect, timeout, security) as client:
             reply = client.request(req)
             if not reply.ok:
                 _fail(reply.error or "status failed")
@@ -355,6 +385,7 @@ def register(app: typer.Typer) -> None:
         connect: ConnectOpt = DEFAULT_CONNECT,
         json_out: JsonOpt = False,
         timeout: TimeoutOpt = 5.0,
+        security: SecurityOpt = None,
     ) -> None:
         """Cancel a campaign: its unfinished runs stop, their queued jobs are withdrawn.
 
@@ -362,7 +393,7 @@ def register(app: typer.Typer) -> None:
         """
         from shared.protocol_control import CancelRequest
 
-        reply = _request(connect, CancelRequest(campaign_id=campaign_id), timeout)
+        reply = _request(connect, CancelRequest(campaign_id=campaign_id), timeout, security)
         if json_out:
             typer.echo(reply.model_dump_json())
             if not reply.ok:
@@ -377,6 +408,7 @@ def register(app: typer.Typer) -> None:
         connect: ConnectOpt = DEFAULT_CONNECT,
         json_out: JsonOpt = False,
         timeout: TimeoutOpt = 5.0,
+        security: SecurityOpt = None,
     ) -> None:
         """List every campaign the coordinator's memory knows (by priority, then age).
 
@@ -386,7 +418,7 @@ def register(app: typer.Typer) -> None:
 
         from shared.protocol_control import ListRequest
 
-        reply = _request(connect, ListRequest(), timeout)
+        reply = _request(connect, ListRequest(), timeout, security)
         if not reply.ok:
             _fail(reply.error or "list failed")
         if json_out:
@@ -405,6 +437,7 @@ def register(app: typer.Typer) -> None:
         limit: Annotated[int, typer.Option("--limit", "-n", min=1, max=100_000, help="At most this many rows.")] = 1000,
         connect: ConnectOpt = DEFAULT_CONNECT,
         timeout: TimeoutOpt = 30.0,
+        security: SecurityOpt = None,
     ) -> None:
         """Read-only SQL over the memory.
 
@@ -421,7 +454,7 @@ def register(app: typer.Typer) -> None:
         if fmt not in ("table", "csv", "json"):
             _fail(f"--format must be table, csv or json, not {fmt!r}", 2)
         try:
-            reply = _request(connect, QueryRequest(sql=sql, limit=limit), timeout)
+            reply = _request(connect, QueryRequest(sql=sql, limit=limit), timeout, security)
             if not reply.ok:
                 raise ReadOnlyQueryError(reply.error or "query failed")
             cols, rows, truncated = reply.columns, reply.rows, reply.truncated
