@@ -187,3 +187,27 @@ def test_coordinator_behind_an_external_router():
             cid = c.request(SubmitRequest(text="name: ext\nobjects: [cone]\nbudget: {n_init: 3, n_infill: 1, n_final: 1}\nsim: {time_limit_s: 20}\n")).campaign_id
         st = wait_done(f.endpoint, cid, 90)
         assert st.campaigns[0].evaluations == 5 and st.campaigns[0].n_done == 1
+
+
+def test_sigkill_a_worker_mid_campaign_job_redone_elsewhere():
+    """A worker process killed mid-evaluation: its job is re-dispatched to the other worker and
+    the campaign ends with exactly the planned evaluations, each recorded once."""
+    import signal as sig
+
+    with LocalFarm(workers=2, evaluator="trivial:0.4") as f:
+        f.wait_for_workers(timeout_s=90)
+        with ControlClient(f.endpoint) as c:
+            from shared.protocol_control import SubmitRequest
+
+            cid = c.request(SubmitRequest(text="name: kill\nobjects: [wedge]\nruns: 2\nbudget: {n_init: 4, n_infill: 2, n_final: 2}\nsim: {time_limit_s: 20}\n")).campaign_id
+            t0 = time.monotonic()
+            while not any(w.busy for w in c.request(StatusRequest()).workers if w.worker_id == "local-w0"):
+                assert time.monotonic() - t0 < 60
+                time.sleep(0.05)
+        f.procs[0].send_signal(sig.SIGKILL)
+        st = wait_done(f.endpoint, cid, 120)
+        assert st.campaigns[0].evaluations == 16 and st.campaigns[0].n_done == 2
+        mine = [e for e in f.service.store.evaluations() if e.campaign_id == cid]
+        assert len(mine) == 16 and len({(e.run_id, e.iteration) for e in mine}) == 16
+        assert f.service.dispatcher.stats().failed_attempts >= 1  # the killed worker's job
+        assert all(r.status == "done" for r in f.service.store.list_runs(campaign_id=cid))
