@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, Protocol
 
 from coordinator.campaign import Campaign, Condition, RunSpec, check_bo, expand_runs, parse_campaign
@@ -670,7 +670,7 @@ class Coordinator:
                 status="queued",
                 priority=campaign.priority,
                 config={"campaign": campaign.model_dump(mode="json", exclude_unset=True), "text": text, "format": fmt},
-                created_at=datetime.utcfromtimestamp(created),
+                created_at=datetime.fromtimestamp(created, UTC).replace(tzinfo=None),
             )
         )
         # runs are derived from the stored campaign (expand_runs is deterministic): each is
@@ -739,7 +739,7 @@ class Coordinator:
                 self._note_error(f"campaign {rec.campaign_id} cannot be resumed: {e}")
                 continue
             specs = expand_runs(campaign, rec.campaign_id)
-            created = rec.created_at.timestamp() if rec.created_at else self.clock()
+            created = _epoch(rec.created_at) if rec.created_at else self.clock()
             cs = self._add_campaign(rec.campaign_id, campaign, created, specs)
             cs.state = rec.status
             stored = {r.run_id: r for r in self.store.list_runs(campaign_id=rec.campaign_id)}
@@ -858,24 +858,60 @@ class Coordinator:
                     )
                 )
             else:  # finished before this process started: from the memory
-                runs_db = self.store.list_runs(campaign_id=rec.campaign_id)
-                n_eval = self.store.query(
-                    f"SELECT count(*) FROM episodic WHERE campaign_id = '{_sql_str(rec.campaign_id)}'", 1
-                )[1][0][0]
-                out.append(
-                    CampaignInfo(
-                        campaign_id=rec.campaign_id,
-                        name=rec.name,
-                        state=rec.status,
-                        priority=rec.priority,
-                        created_at=rec.created_at.timestamp(),
-                        n_runs=len(runs_db),
-                        n_done=sum(r.status in ("done", "aborted", "cancelled") for r in runs_db),
-                        evaluations=int(n_eval),
-                        planned_evaluations=int(n_eval),
+                out.append(self._stored_campaign_info(rec, with_runs))
+        return out
+
+    def _stored_campaign_info(self, rec: Any, with_runs: bool) -> CampaignInfo:
+        """A campaign that is not live (finished before this process started), from the memory."""
+        cid = _sql_str(rec.campaign_id)
+        per_run = {
+            row[0]: (int(row[1]), row[2])
+            for row in self.store.query(
+                "SELECT run_id, count(*), max(CASE WHEN phase <> 'final' THEN score END) "
+                f"FROM episodic WHERE campaign_id = '{cid}' GROUP BY 1",
+                100_000,
+            )[1]
+        }
+        try:
+            budget_total = Campaign.model_validate(rec.config["campaign"]).budget.total
+        except Exception:  # noqa: BLE001 - an old or foreign config: show what was done
+            budget_total = 0
+        runs_db = self.store.list_runs(campaign_id=rec.campaign_id)
+        finals = {r.run_id: r.final_mean for r in self.store.run_results() if r.campaign_id == rec.campaign_id}
+        runs = []
+        if with_runs:
+            for i, r in enumerate(runs_db):
+                told, best = per_run.get(r.run_id, (0, None))
+                idx = r.run_id.rsplit("/r", 1)[-1]
+                runs.append(
+                    RunInfo(
+                        run_id=r.run_id,
+                        object_name=r.object_name,
+                        condition=r.condition,
+                        run_index=int(idx) if idx.isdigit() else i,
+                        state=r.status,
+                        phase="done" if r.status == "done" else None,
+                        iteration=told,
+                        total=budget_total or told,
+                        pending=0,
+                        best=best,
+                        final_mean=finals.get(r.run_id),
+                        source=r.similar_object,
                     )
                 )
-        return out
+        n_eval = sum(t for t, _ in per_run.values())
+        return CampaignInfo(
+            campaign_id=rec.campaign_id,
+            name=rec.name,
+            state=rec.status,
+            priority=rec.priority,
+            created_at=_epoch(rec.created_at),
+            n_runs=len(runs_db),
+            n_done=sum(r.status in ("done", "aborted", "cancelled") for r in runs_db),
+            evaluations=n_eval,
+            planned_evaluations=max(n_eval, budget_total * len(runs_db)),
+            runs=runs,
+        )
 
     def _run_info(self, m: RunMachine) -> RunInfo:
         return RunInfo(
@@ -926,6 +962,11 @@ def remember_objects(store: MemoryStore, resolver: ObjectResolver, names: Iterab
         if name in have or spec is None:
             continue
         store.put_object(ObjectRecord(spec=spec), mesh_bytes=resolver.asset(spec.mesh_sha256))
+
+
+def _epoch(naive_utc: datetime) -> float:
+    """Seconds since the epoch of a naive UTC datetime (how the memory stores times)."""
+    return naive_utc.replace(tzinfo=UTC).timestamp()
 
 
 def _iteration_of(job_id: str) -> int:

@@ -264,3 +264,20 @@ def test_results_do_not_depend_on_slots_or_completion_order(tmp_path):
         c.close()
     assert outs[0] == outs[1] == outs[2]
     assert len(outs[0][0]) == 2 * 10
+
+
+def test_status_of_a_campaign_finished_before_a_restart(tmp_path):
+    c, disp, _ = make_coord(tmp_path)
+    cid, _ = c.submit("name: old\nobjects: [obj_a]\nruns: 2\nbudget: {n_init: 3, n_infill: 1, n_final: 1}\n")
+    run_until_idle(c, disp)
+    live = c.answer(StatusRequest(campaign_id=cid)).campaigns[0]
+    c.close()
+    c.store.close()
+    c2, _, _ = make_coord(tmp_path)
+    assert c2.resume() == 0  # nothing to resume: the campaign is done
+    old = c2.answer(StatusRequest(campaign_id=cid)).campaigns[0]
+    assert (old.state, old.n_runs, old.n_done, old.evaluations, old.planned_evaluations) == ("done", 2, 2, 10, 10)
+    assert [(r.run_id, r.state, r.iteration, r.best, r.final_mean) for r in old.runs] == [
+        (r.run_id, r.state, r.iteration, r.best, r.final_mean) for r in live.runs
+    ]
+    assert abs(old.created_at - live.created_at) < 1.0
