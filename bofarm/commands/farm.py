@@ -322,9 +322,13 @@ def register(app: typer.Typer) -> None:
                 "(objects checked against the built-in catalogue; the coordinator also knows its memory's objects)"
             )
             return
-        reply = _request(
-            connect, SubmitRequest(text=file.read_text(), format=format_of(file), filename=str(file)), timeout, security
-        )
+        from shared.errors import ConfigError
+        from shared.protocol_control import MAX_CONTROL_BYTES
+
+        text = file.read_text()
+        if len(text) > MAX_CONTROL_BYTES:
+            raise ConfigError(f"{file}: {len(text)} bytes is larger than a campaign file may be ({MAX_CONTROL_BYTES} bytes)")
+        reply = _request(connect, SubmitRequest(text=text, format=format_of(file), filename=str(file)), timeout, security)
         if json_out:
             typer.echo(reply.model_dump_json())
             if not reply.ok:
@@ -453,6 +457,8 @@ def register(app: typer.Typer) -> None:
 
         if fmt not in ("table", "csv", "json"):
             _fail(f"--format must be table, csv or json, not {fmt!r}", 2)
+        if len(sql) > 100_000:
+            raise ReadOnlyQueryError(f"the query is {len(sql)} characters long; at most 100,000 are accepted")
         try:
             reply = _request(connect, QueryRequest(sql=sql, limit=limit), timeout, security)
             if not reply.ok:
