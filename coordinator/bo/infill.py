@@ -124,8 +124,11 @@ def maximise(
     x_start = np.asarray(x_start, dtype=float).reshape(-1)
     d = x_start.shape[0]
     cap = settings.max_generations or 100 * d
-    best_x, best_v = x_start.copy(), float(f(x_start[None, :])[0])
-    n_evals, n_gens = 1, 0
+    # x_start is where the first run starts, not a candidate: where the criterion is flat (a GP
+    # whose ML fit is pure noise gives the same EQI everywhere) the incumbent would win every tie
+    # and be re-proposed forever; the best *sampled* point is returned instead.
+    best_x, best_v = x_start.copy(), -np.inf
+    n_evals, n_gens = 0, 0
     starts = [x_start]
     if settings.random_starts > 0:
         R = rng.random((max(settings.screen_size, settings.random_starts), d))

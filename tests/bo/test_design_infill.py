@@ -44,11 +44,20 @@ def test_cma_finds_the_maximum_inside_the_box() -> None:
     assert np.array_equal(res.x, res2.x)
 
 
-def test_cma_starts_at_the_given_point_and_handles_flat_minus_inf() -> None:
+def test_cma_flat_criterion_does_not_return_the_start() -> None:
+    """Where EQI is flat (or 0 everywhere) the start point must not win by ties."""
     x0 = np.full(3, 0.3)
+    res = maximise(lambda X: np.zeros(X.shape[0]), x0, np.random.default_rng(0), CMASettings())
+    assert not np.array_equal(res.x, x0) and np.all((res.x >= 0) & (res.x <= 1))
+    res = maximise(lambda X: np.full(X.shape[0], -np.inf), x0, np.random.default_rng(0), CMASettings())
+    assert res.value == -np.inf and np.all((res.x >= 0) & (res.x <= 1))
 
-    def f(X: np.ndarray) -> np.ndarray:  # a spike at x0, -inf elsewhere (EQI = 0)
-        return np.where(np.max(np.abs(X - x0), axis=1) < 1e-12, 1.0, -np.inf)
 
-    res = maximise(f, x0, np.random.default_rng(0), CMASettings(max_generations=30))
-    assert np.array_equal(res.x, x0) and res.value == 1.0
+def test_cma_first_start_is_the_given_point() -> None:
+    x0 = np.array([0.9, 0.1, 0.95])
+
+    def f(X: np.ndarray) -> np.ndarray:  # a narrow peak at x0 that random starts would miss
+        return -np.sum((X - x0) ** 2, axis=1) * 1e4
+
+    res = maximise(f, x0, np.random.default_rng(0), CMASettings(random_starts=0, ipop_restarts=0))
+    assert np.max(np.abs(res.x - x0)) < 0.02
