@@ -303,3 +303,24 @@ def test_same_seed_same_run_different_seed_different_design() -> None:
     assert a.ask(4) == b.ask(4)
     assert a.to_state() == b.to_state()
     assert c.ask(4) != BORun(SPACE3, BOConfig(**FAST), seed=4).ask(4)
+
+
+def test_final_choice_is_best_posterior_mean_with_seeded_ties() -> None:
+    """Two identical evaluated points share the best posterior mean: the run's RNG breaks the tie."""
+    twin = {"a": 0.1, "b": 3.0, "c": 5.3}
+    chosen = set()
+    for seed in range(8):
+        run = BORun(SPACE3, BOConfig(**{**FAST, "n_infill": 0}), seed=seed, seed_points=[twin, twin])
+        for p in run.ask(4):
+            run.tell(p.iteration, 90.0 if p.iteration < 2 else 10.0)
+        assert run.phase is Phase.FINAL
+        finals = run.ask(2)
+        assert all(p.params == twin for p in finals)
+        for p in finals:
+            run.tell(p.iteration, 80.0)
+        chosen.add(run.result.best_iteration)
+        again = BORun(SPACE3, BOConfig(**{**FAST, "n_infill": 0}), seed=seed, seed_points=[twin, twin])
+        for p in again.ask(4):
+            again.tell(p.iteration, 90.0 if p.iteration < 2 else 10.0)
+        assert again.to_state()["final_iteration"] == run.result.best_iteration  # seeded, repeatable
+    assert chosen == {0, 1}
