@@ -24,6 +24,10 @@ class UnknownObjectError(BofarmError):
     """An object name that neither the catalogue nor the memory knows."""
 
 
+class UnknownCampaignError(BofarmError):
+    """A campaign id (or name) that the memory does not hold."""
+
+
 # --- Bayesian optimisation ---------------------------------------------------------------
 class BOError(BofarmError):
     """Misuse of an optimisation run (ask/tell protocol)."""
@@ -87,3 +91,8 @@ class ProtocolError(FarmError):
 
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
+
+
+# --- reports -----------------------------------------------------------------------------
+class ReportError(BofarmError):
+    """A report could not be written (output directory, nothing to report, ...)."""
