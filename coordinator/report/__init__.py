@@ -27,7 +27,7 @@ from pathlib import Path
 from coordinator.report import figures, tables
 from coordinator.report.data import CampaignData, RunInfo, load_campaign_data, resolve_campaign
 from coordinator.report.html import index_page
-from coordinator.report.stats import ResultRow, StatTest, results_table, tests
+from coordinator.report.stats import ResultRow, StatTest, iteration_table, results_table, tests
 from memory import MemoryStore
 from shared.errors import ReportError
 
@@ -126,6 +126,7 @@ def build_report(store: MemoryStore, campaign: str, out_dir: str | Path, seed: i
     write("tests.csv", tables.tests_csv(stat))
     write("tests.md", tables.tests_md(stat))
     write("runs.csv", _runs_csv(data))
+    write("iterations.csv", tables.iterations_csv(iteration_table(data)))
     write("report.json", json.dumps({
         "campaign_id": data.campaign_id, "name": data.name, "status": data.status,
         "targets": data.targets, "known": data.known, "conditions": data.conditions,
@@ -137,6 +138,6 @@ def build_report(store: MemoryStore, campaign: str, out_dir: str | Path, seed: i
     links = {"results table (CSV)": "results.csv", "results table (Markdown)": "results.md",
              "reduced bounds (CSV)": "bounds.csv", "reduced bounds (Markdown)": "bounds.md",
              "statistical tests (CSV)": "tests.csv", "statistical tests (Markdown)": "tests.md",
-             "every run (CSV)": "runs.csv", "summary (JSON)": "report.json"}
+             "every run (CSV)": "runs.csv", "per-iteration mean, sd, LOESS (CSV)": "iterations.csv", "summary (JSON)": "report.json"}
     write("index.html", index_page(data, results, stat, figs, rep.skipped, links))
     return rep

@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 
 from coordinator.report.data import BASELINE, CampaignData
 from coordinator.report.lowess import lowess
+from coordinator.report.stats import LOESS_SPAN, iteration_table, target_evaluations
 from shared.errors import ReportError
 
-LOESS_SPAN = 0.75
 DPI = 110
 _PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f"]
 _MARKERS = ["o", "s", "^", "D", "v", "P", "X", "*", "<", ">"]
@@ -55,11 +55,11 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def iterations_figure(data: CampaignData, path: Path, seed: int = 0) -> Path:
     """Fig. 5: score of every evaluation of every target run against its iteration number."""
-    evs = [e for e in data.evaluations if e.condition in data.conditions
-           and any(r.run_id == e.run_id and r.role == "target" for r in data.runs)]
+    evs = target_evaluations(data)
     if not evs:
         raise ReportError("no scored evaluation of a target run: nothing to draw per iteration")
     rng = np.random.default_rng(seed)  # jitter of the points only
+    table = iteration_table(data)
     conds = [c for c in data.conditions if any(e.condition == c for e in evs)]
     n_panels = len(conds) + (1 if len(conds) > 1 else 0)
     fig = Figure(figsize=(5.2 * n_panels, 4.8), layout="constrained")
@@ -75,9 +75,10 @@ def iterations_figure(data: CampaignData, path: Path, seed: int = 0) -> Path:
         col = condition_color(data, cond)
         ax.scatter(x + rng.uniform(-0.25, 0.25, x.size), y, s=10, alpha=0.35, color=col, linewidths=0,
                    label="one evaluation (one run)")
-        its = np.unique(x)
-        mean = np.array([y[x == i].mean() for i in its])
-        sd = np.array([y[x == i].std(ddof=1) if (x == i).sum() > 1 else 0.0 for i in its])
+        rows = [r for r in table if r.condition == cond]
+        its = np.array([r.iteration for r in rows], dtype=float)
+        mean = np.array([r.mean for r in rows])
+        sd = np.array([r.sd for r in rows])
         ax.fill_between(its, mean - sd, mean + sd, color=col, alpha=0.18, label="mean ± sd over runs")
         ax.plot(its, mean, color=col, lw=1.0, alpha=0.8)
         grid = np.linspace(its.min(), its.max(), 200)

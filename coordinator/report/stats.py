@@ -24,7 +24,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy import stats as sps
 
-from coordinator.report.data import BASELINE, CampaignData, RunInfo
+from coordinator.report.data import BASELINE, CampaignData, Evaluation, RunInfo
+from coordinator.report.lowess import lowess
 
 ALL = "all targets"
 
@@ -85,6 +86,54 @@ def results_table(data: CampaignData) -> list[ResultRow]:
         for cond in sorted({r.condition for r in data.runs if r.object_name == obj and r.role == "known"}):
             rows.append(_row(obj, "known", cond, [r for r in data.runs if r.object_name == obj
                                                   and r.role == "known" and r.condition == cond]))
+    return rows
+
+
+@dataclass(frozen=True)
+class IterationRow:
+    """Scores (%) of one iteration over all target runs of one condition (Fig. 5's band/curve).
+
+    ``iteration`` is 1-based (the evaluation number in the run); ``loess`` the LOWESS curve
+    (span :data:`LOESS_SPAN`, fitted to every evaluation of the condition) at that iteration."""
+
+    condition: str
+    iteration: int
+    phase: str
+    n: int
+    mean: float
+    sd: float
+    loess: float
+
+    def as_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+LOESS_SPAN = 0.75
+
+
+def target_evaluations(data: CampaignData) -> list[Evaluation]:
+    """Scored evaluations of target runs under the campaign's conditions."""
+    target = {r.run_id for r in data.runs if r.role == "target"}
+    return [e for e in data.evaluations if e.run_id in target and e.condition in data.conditions]
+
+
+def iteration_table(data: CampaignData) -> list[IterationRow]:
+    """Per condition and iteration: count, mean, sd (ddof 1, 0 with one run) and LOWESS value."""
+    rows = []
+    evs = target_evaluations(data)
+    for cond in data.conditions:
+        ce = [e for e in evs if e.condition == cond]
+        if not ce:
+            continue
+        x = np.array([e.iteration + 1 for e in ce], dtype=float)
+        y = np.array([e.score for e in ce])
+        its = np.unique(x)
+        sm = lowess(x, y, frac=LOESS_SPAN, xout=its) if x.size >= 2 else np.full(its.shape, y.mean())
+        for i, s in zip(its, sm):
+            yi = y[x == i]
+            phase = next(e.phase for e in ce if e.iteration + 1 == i)
+            rows.append(IterationRow(cond, int(i), phase, int(yi.size), float(yi.mean()),
+                                     float(yi.std(ddof=1)) if yi.size > 1 else 0.0, float(s)))
     return rows
 
 

@@ -11,7 +11,7 @@ import io
 import math
 
 from coordinator.report.data import BoundsUsed, CampaignData
-from coordinator.report.stats import ResultRow, StatTest, fmt, fmt_p
+from coordinator.report.stats import IterationRow, ResultRow, StatTest, fmt, fmt_p
 from memory.records import PARAM_NAMES, Bounds
 
 
@@ -109,3 +109,10 @@ def tests_md(results: list[StatTest]) -> str:
     body = [[t.name, f"{t.condition} vs {t.baseline}", str(t.n), fmt(t.baseline_value), fmt(t.condition_value),
              fmt(t.statistic, 1), fmt_p(t.p_two_sided), fmt_p(t.p_greater), t.note] for t in results]
     return _md(header, body)
+
+
+ITERATION_FIELDS = ["condition", "iteration", "phase", "n", "mean", "sd", "loess"]
+
+
+def iterations_csv(rows: list[IterationRow]) -> str:
+    return _csv(ITERATION_FIELDS, [[getattr(r, f) for f in ITERATION_FIELDS] for r in rows])
