@@ -73,10 +73,14 @@ def test_evaluation_round_trip_and_idempotency(store: MemoryStore) -> None:
     assert data[0][4] == ["delivered", "delivered", "missed", "missed"]
 
 
-def test_duplicate_does_not_touch_run_state(store: MemoryStore) -> None:
+def test_duplicate_does_not_touch_run_state(store: MemoryStore, caplog: pytest.LogCaptureFixture) -> None:
     store.record_evaluation(_eval(), run_state={"v": "first"})
     store.record_evaluation(_eval(), run_state={"v": "second"})
     assert store.get_run("r1").bo_state == {"v": "first"}
+    assert not caplog.records
+    assert store.record_evaluation(_eval(score=75.0)) is False  # a conflicting repeat: kept out, logged
+    assert store.evaluations("r1")[0].score == 50.0
+    assert "new score 75.0 (ok) is ignored" in caplog.text
 
 
 def test_failed_evaluation_stores_null_score_and_reason(store: MemoryStore) -> None:
@@ -154,6 +158,11 @@ def test_objects_assets_features(store: MemoryStore) -> None:
         store.put_feature(f.model_copy(update={"object_name": "cup"}))
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()
     assert store.put_asset(b"abc", "bin") == hashlib.sha256(b"abc").hexdigest()  # idempotent
+    heavier = ObjectRecord(spec=spec.model_copy(update={"mass_kg": 0.9}), mesh_path="/meshes/mug.obj")
+    store.put_object(heavier)  # replaces the object; the asset and the features stay
+    assert store.get_object("mug").spec.mass_kg == 0.9 and store.get_object("mug").extents is None
+    assert store.get_asset(sha) == mesh and len(store.get_features("pointnet")) == 1
+    assert [o.name for o in store.list_objects()] == ["mug"]
 
 
 def test_procedural(store: MemoryStore) -> None:
