@@ -27,7 +27,7 @@ from pathlib import Path
 from coordinator.report import figures, tables
 from coordinator.report.data import CampaignData, RunInfo, load_campaign_data, resolve_campaign
 from coordinator.report.html import index_page
-from coordinator.report.stats import ResultRow, StatTest, iteration_table, results_table, tests
+from coordinator.report.stats import ResultRow, StatTest, iteration_table, results_table, significance_tests
 from memory import MemoryStore
 from shared.errors import ReportError
 
@@ -94,7 +94,7 @@ def build_report(store: MemoryStore, campaign: str, out_dir: str | Path, seed: i
     except OSError as e:
         raise ReportError(f"cannot create the report directory {out}: {e.strerror or e}") from e
     results = results_table(data)
-    stat = tests(data)
+    stat = significance_tests(data)
     rep = Report(out, data, results, stat)
 
     def write(name: str, text: str) -> None:

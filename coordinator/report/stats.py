@@ -170,14 +170,16 @@ def _wilcoxon(name: str, cond: str, base: list[float], other: list[float]) -> St
         warnings.simplefilter("ignore")  # small-sample / ties warnings: the note says which method
         two = sps.wilcoxon(other, base, alternative="two-sided")
         one = sps.wilcoxon(other, base, alternative="greater")
-    nz = int(np.count_nonzero(d))
-    ties = len(np.unique(np.abs(d[d != 0]))) < nz
-    exact = n < 50 and nz == n and not ties
+    exact = False
+    if n < 50 and np.all(d != 0):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            exact = float(sps.wilcoxon(other, base, method="exact").pvalue) == float(two.pvalue)
     note = f"{'exact' if exact else 'normal approximation'}; {int((d > 0).sum())} of {n} objects better"
     return StatTest(name, cond, BASELINE, n, float(two.statistic), float(two.pvalue), float(one.pvalue), bm, om, note)
 
 
-def tests(data: CampaignData) -> list[StatTest]:
+def significance_tests(data: CampaignData) -> list[StatTest]:
     """The paper's tests for every meta-learning condition against ``none`` (see module doc)."""
     out: list[StatTest] = []
     if BASELINE not in data.conditions:

@@ -36,7 +36,7 @@ ATTEMPTS = 4
 def reduced(src: str) -> dict[str, tuple[float, float]]:
     """Reduced bounds of a source object: p2, p3 and p7 tightened (as in the paper's Table II)."""
     b = dict(DEFAULT_SPACE.bounds())
-    shift = 0.0 if src == "src_a" else 1.0
+    shift = float(sum(map(ord, src)) % 5)
     b["p2"] = (8.0 + shift, 15.0)
     b["p3"] = (46.0, 92.0 - shift)
     b["p7"] = (100.0, 220.0 + 10 * shift)
@@ -59,16 +59,17 @@ def _score(rng: np.random.Generator, mean: float, sd: float) -> float:
 
 def _run(store: MemoryStore, rng: np.random.Generator, cid: str, run_id: str, obj: str, cond: str,
          seed: int, base: float, *, similar: str | None = None, finish: bool = True,
-         n_search: int | None = None) -> None:
+         n_search: int | None = None, budget: dict[str, int] = BUDGET) -> None:
     bounds = reduced(similar) if similar else None
     store.put_run(RunRecord(run_id=run_id, campaign_id=cid, object_name=obj, condition=cond, seed=seed,
                             status="running", bounds=bounds, similar_object=similar,
                             similar_distance=0.125 if similar else None))
     space = DEFAULT_SPACE.with_bounds(bounds) if bounds else DEFAULT_SPACE
-    n_s = BUDGET["n_init"] + BUDGET["n_infill"] if n_search is None else n_search
+    n_s = budget["n_init"] + budget["n_infill"] if n_search is None else n_search
+    slope = 30.0 / max(1, n_s)
     best, best_p = -1.0, None
     for i in range(n_s):
-        phase = EvalPhase.INITIAL if i < BUDGET["n_init"] else EvalPhase.INFILL
+        phase = EvalPhase.INITIAL if i < budget["n_init"] else EvalPhase.INFILL
         p = space.array_to_point(space.from_unit(rng.random((1, space.dim)))[0])
         attempt = 0
         if i % 4 == 2:  # a lost worker: attempt 0 failed, attempt 1 got the score
@@ -77,7 +78,7 @@ def _run(store: MemoryStore, rng: np.random.Generator, cid: str, run_id: str, ob
                 attempt_id=0, params=p, seed=seed * 100 + i,
                 outcome=EvalOutcome(status=EvalStatus.FAILED, failure_reason="worker lost")))
             attempt = 1
-        s = _score(rng, base + 2.0 * i, 12.0)
+        s = _score(rng, base + slope * i, 12.0)
         store.record_evaluation(EvaluationRecord(
             campaign_id=cid, run_id=run_id, object_name=obj, condition=cond, phase=phase, iteration=i,
             attempt_id=attempt, params=p, outcome=_outcome(s), seed=seed * 100 + i,
@@ -87,7 +88,7 @@ def _run(store: MemoryStore, rng: np.random.Generator, cid: str, run_id: str, ob
     if not finish:
         return
     finals = []
-    for k in range(BUDGET["n_final"]):
+    for k in range(budget["n_final"]):
         s = _score(rng, base + 15.0, 8.0)
         finals.append(s)
         store.record_evaluation(EvaluationRecord(
@@ -100,13 +101,20 @@ def _run(store: MemoryStore, rng: np.random.Generator, cid: str, run_id: str, ob
 
 
 def fill_campaign(store: MemoryStore, cid: str = "tiny-0a1b2c", name: str = "tiny", seed: int = 7,
-                  runs: int = 3, unfinished: tuple[int, ...] = ()) -> list[str]:
+                  runs: int = 3, unfinished: tuple[int, ...] = (), source: dict[str, str] | None = None,
+                  budget: dict[str, int] | None = None, difficulty: dict[str, float] | None = None,
+                  gain: float = 12.0) -> list[str]:
     """Write one campaign; ``unfinished``: indices of target runs left running without finals
-    (the first of them stopped in the infill phase). Returns the run ids in order."""
+    (the first of them stopped in the infill phase). ``source``: target -> known object
+    (default :data:`SOURCE`); ``difficulty``: target -> base score (default 45 / 60);
+    ``gain``: extra base score of ``bounds`` runs. Returns the run ids in order."""
     rng = np.random.default_rng(seed)
-    cfg = {"name": name, "known": list(KNOWN), "objects": list(TARGETS), "runs": runs, "known_runs": 1,
-           "conditions": ["none", "bounds"], "source": dict(SOURCE), "sources_first": True,
-           "budget": dict(BUDGET), "attempts": ATTEMPTS, "seed": seed}
+    source = dict(SOURCE if source is None else source)
+    budget = dict(BUDGET if budget is None else budget)
+    targets, known = list(source), sorted(set(source.values()))
+    cfg = {"name": name, "known": known, "objects": targets, "runs": runs, "known_runs": 1,
+           "conditions": ["none", "bounds"], "source": source, "sources_first": True,
+           "budget": budget, "attempts": ATTEMPTS, "seed": seed}
     store.put_campaign(CampaignRecord(campaign_id=cid, name=name, status="done" if not unfinished else "running",
                                       config={"campaign": cfg, "text": "(synthetic)", "format": "yaml"}))
     ids: list[str] = []
@@ -115,20 +123,21 @@ def fill_campaign(store: MemoryStore, cid: str = "tiny-0a1b2c", name: str = "tin
         ids.append(f"{cid}/r{len(ids):03d}")
         return ids[-1]
 
-    for src in KNOWN:
+    n_s = budget["n_init"] + budget["n_infill"]
+    for src in known:
         run_id = rid()
-        _run(store, rng, cid, run_id, src, "none", seed=len(ids), base=50.0)
+        _run(store, rng, cid, run_id, src, "none", seed=len(ids), base=50.0, budget=budget)
         store.put_reduced_bounds(ReducedBoundsRecord(
             object_name=src, bounds=reduced(src), source_bounds=DEFAULT_SPACE.bounds(), source_runs=[run_id],
-            n_total=6, n_best=2, code_version="synthetic"))
+            n_total=n_s, n_best=int(0.35 * n_s), code_version="synthetic"))
     t = 0
-    for obj in TARGETS:
+    for k, obj in enumerate(targets):
         for cond in ("none", "bounds"):
             for _ in range(runs):
-                base = (45.0 if obj == "tgt_a" else 60.0) + (12.0 if cond == "bounds" else 0.0)
+                base = (difficulty or {}).get(obj, 45.0 if k % 2 == 0 else 60.0) + (gain if cond == "bounds" else 0.0)
                 stop = t in unfinished
-                _run(store, rng, cid, rid(), obj, cond, seed=len(ids), base=base,
-                     similar=SOURCE[obj] if cond == "bounds" else None, finish=not stop,
+                _run(store, rng, cid, rid(), obj, cond, seed=len(ids), base=base, budget=budget,
+                     similar=source[obj] if cond == "bounds" else None, finish=not stop,
                      n_search=4 if stop and t == unfinished[0] else None)
                 t += 1
     return ids
