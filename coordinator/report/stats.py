@@ -66,7 +66,8 @@ def _summary(values: list[float]) -> dict[str, float]:
 def _row(obj: str, role: str, cond: str, runs: list[RunInfo]) -> ResultRow:
     done = [r for r in runs if r.complete]
     sims = sorted({r.similar_object for r in runs if r.similar_object})
-    return ResultRow(object_name=obj, role=role, condition=cond, similar=", ".join(sims), n_runs=len(done),
+    similar = ", ".join(sims) if len(sims) <= 2 else f"{len(sims)} source objects"
+    return ResultRow(object_name=obj, role=role, condition=cond, similar=similar, n_runs=len(done),
                      n_incomplete=len(runs) - len(done),
                      **_summary([r.final_mean for r in done if r.final_mean is not None]))
 

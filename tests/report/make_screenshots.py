@@ -33,8 +33,8 @@ def main(dest: Path = Path("docs/img")) -> None:
         dest.mkdir(parents=True, exist_ok=True)
         for name in ("fig5_iterations.png", "fig6_final_boxplot.png", "fig7_paired_means.png"):
             shutil.copy(rep.files[name], dest / f"report_{name}")
-        shutil.copy(rep.files["results.md"], dest / "report_results_example.md")
-        print((Path(tmp) / "report" / "tests.md").read_text())
+        for name in ("results.md", "bounds.md", "tests.md"):
+            print(rep.files[name].read_text())
 
 
 if __name__ == "__main__":
