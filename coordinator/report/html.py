@@ -50,7 +50,7 @@ def index_page(data: CampaignData, results: list[ResultRow], tests: list[StatTes
              f"<style>{_CSS}</style></head><body>",
              f"<h1>Campaign report: {_e(data.name)}</h1>",
              f"<p>Campaign <code>{_e(data.campaign_id)}</code>, status <b>{_e(data.status)}</b>, created "
-             f"{_e(data.created_at)} (UTC). Target objects: {_e(', '.join(data.targets) or '-')}; "
+             f"{_e(str(data.created_at)[:19])} (UTC). Target objects: {_e(', '.join(data.targets) or '-')}; "
              f"known (source) objects optimised first: {_e(', '.join(data.known) or '-')}; conditions: "
              f"{_e(', '.join(data.conditions) or '-')}; runs per target and condition: {_e(cfg.get('runs', '?'))}; "
              f"budget {data.n_init} initial + {data.n_infill} infill + {data.n_final} final evaluations"
