@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from coordinator.report.data import BASELINE, CampaignData
 from coordinator.report.lowess import lowess
@@ -47,6 +49,10 @@ def label(cond: str) -> str:
     return CONDITION_LABELS.get(cond, cond)
 
 
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}" + ("" if k == 1 else "s")
+
+
 def _save(fig: Figure, path: Path) -> Path:
     FigureCanvasAgg(fig)  # the Agg canvas, explicitly: no pyplot, no global backend switch
     fig.savefig(path, dpi=DPI)
@@ -73,26 +79,25 @@ def iterations_figure(data: CampaignData, path: Path, seed: int = 0) -> Path:
         x = np.array([e.iteration + 1 for e in ce], dtype=float)
         y = np.array([e.score for e in ce])
         col = condition_color(data, cond)
-        ax.scatter(x + rng.uniform(-0.25, 0.25, x.size), y, s=10, alpha=0.35, color=col, linewidths=0,
-                   label="one evaluation (one run)")
+        ax.scatter(x + rng.uniform(-0.25, 0.25, x.size), y, s=10, alpha=0.35, color=col, linewidths=0)
         rows = [r for r in table if r.condition == cond]
         its = np.array([r.iteration for r in rows], dtype=float)
         mean = np.array([r.mean for r in rows])
         sd = np.array([r.sd for r in rows])
-        ax.fill_between(its, mean - sd, mean + sd, color=col, alpha=0.18, label="mean ± sd over runs")
+        ax.fill_between(its, mean - sd, mean + sd, color=col, alpha=0.18)
         ax.plot(its, mean, color=col, lw=1.0, alpha=0.8)
         grid = np.linspace(its.min(), its.max(), 200)
         smooth = lowess(x, y, frac=LOESS_SPAN, xout=grid) if x.size >= 2 else np.full_like(grid, y.mean())
         curves[cond] = (grid, smooth)
-        ax.plot(grid, smooth, color="black", lw=2.2, label=f"LOESS smoothing (span {LOESS_SPAN})")
+        ax.plot(grid, smooth, color="black", lw=2.2)
         n_runs = len({e.run_id for e in ce})
         n_obj = len({e.object_name for e in ce})
-        ax.set_title(f"{label(cond)}\n{n_runs} runs, {n_obj} objects", fontsize=10)
+        ax.set_title(f"{label(cond)}\n{_n(n_runs, 'run')}, {_n(n_obj, 'object')}", fontsize=10)
     if len(conds) > 1:
         ax = axes[-1]
         for cond in conds:
             g, s = curves[cond]
-            ax.plot(g, s, lw=2.5, color=condition_color(data, cond), label=f"LOESS, {cond}")
+            ax.plot(g, s, lw=2.5, color=condition_color(data, cond))
         ax.set_title("comparison of the conditions\n(LOESS curves)", fontsize=10)
     for ax in axes:
         ax.axvline(b1, color="#555555", ls="--", lw=1.2)
@@ -105,7 +110,13 @@ def iterations_figure(data: CampaignData, path: Path, seed: int = 0) -> Path:
                 ax.text((x0 + x1) / 2, 106, txt, ha="center", va="center", fontsize=8, color="#333333")
         ax.set_xlabel("iteration (evaluation number in the run)")
         ax.grid(alpha=0.3)
-        ax.legend(loc="lower right", fontsize=7.5, framealpha=0.85)
+    handles = [Line2D([], [], ls="", marker="o", ms=4, color="#777777", alpha=0.6, label="one evaluation (one run)"),
+               Patch(color="#777777", alpha=0.25, label="mean ± sd over runs, per iteration"),
+               Line2D([], [], color="black", lw=2.2, label=f"LOESS smoothing (span {LOESS_SPAN})")]
+    if len(conds) > 1:
+        handles += [Line2D([], [], color=condition_color(data, c), lw=2.5, label=f"LOESS of {c} (last panel)")
+                    for c in conds]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles), fontsize=8.5, frameon=False)
     axes[0].set_ylabel("grasp success of the evaluation (%)")
     fig.suptitle(f"Per-iteration performance over all runs, by condition — campaign {data.name}  "
                  f"(dashed: initial design → infill; dotted: → final evaluations)", fontsize=11)
@@ -140,7 +151,7 @@ def final_boxplot(data: CampaignData, path: Path, seed: int = 0) -> Path:
     ax.scatter(range(len(conds)), means, marker="D", s=60, color="white", edgecolors="black", zorder=4,
                label="mean over runs")
     ax.set_xticks(range(len(conds)))
-    ax.set_xticklabels([f"{c}\n(n = {len(v)} runs)" for c, v in zip(conds, vals)])
+    ax.set_xticklabels([f"{c}\n(n = {_n(len(v), 'run')})" for c, v in zip(conds, vals)])
     ax.set_xlabel("condition")
     ax.set_ylabel("final performance of a run (%)\n(mean success of its final evaluations)")
     lo = min(min(v) for v in vals)

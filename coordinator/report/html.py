@@ -75,12 +75,14 @@ def index_page(data: CampaignData, results: list[ResultRow], tests: list[StatTes
         parts.append(f"<h3>{_e(title)}</h3><a href='{_e(fname)}'><img src='{_e(fname)}' alt='{_e(title)}'></a>")
 
     parts.append("<h2>Results (like the paper's Table III)</h2>"
-                 "<p>Final performance over complete runs (%): mean ± sd, median, worst and best run.</p>")
+                 "<p>Final performance over complete runs (%): mean ± sd, median, worst and best run, "
+                 "first and third quartiles.</p>")
     rows = [[_e(r.object_name), _e(r.role), _e(r.condition), _e(r.similar or "-"),
              f"{r.n_runs}" + (f" (+{r.n_incomplete} incomplete)" if r.n_incomplete else ""),
-             f"{fmt(r.mean)} ± {fmt(r.sd)}", fmt(r.median), fmt(r.worst), fmt(r.best)] for r in results]
+             f"{fmt(r.mean)} ± {fmt(r.sd)}", fmt(r.median), fmt(r.worst), fmt(r.best), fmt(r.q1), fmt(r.q3)]
+            for r in results]
     parts.append(_table(["object", "role", "condition", "similar object", "runs", "mean ± sd", "median", "worst run",
-                         "best run"], rows, left=4, row_class=["all" if r.role == "all" else "" for r in results]))
+                         "best run", "Q1", "Q3"], rows, left=4, row_class=["all" if r.role == "all" else "" for r in results]))
 
     parts.append("<h2>Statistics</h2>")
     if tests:
@@ -107,7 +109,7 @@ def index_page(data: CampaignData, results: list[ResultRow], tests: list[StatTes
             lo, hi = b[p]
             ch = u is not None and (abs(lo - d[p][0]) > 1e-9 or abs(hi - d[p][1]) > 1e-9)
             cells.append(f"<span class='changed'>{lo:.1f}:{hi:.1f}</span>" if ch else f"{lo:.1f}:{hi:.1f}")
-        used = "-" if u is None else _e(f"{', '.join(u.targets)} ({len(u.run_ids)} runs)")
+        used = "-" if u is None else _e(f"{', '.join(u.targets)} ({len(u.run_ids)} run{'s' if len(u.run_ids) != 1 else ''})")
         nn = "-" if u is None or u.n_total is None else f"{u.n_total} / {u.n_best}"
         b_rows.append([_e(lab), used, *cells, nn])
         classes.append("")

@@ -47,14 +47,14 @@ def results_csv(rows: list[ResultRow]) -> str:
 
 def results_md(rows: list[ResultRow]) -> str:
     header = ["object", "role", "condition", "similar object", "runs", "mean ± sd (%)", "median (%)",
-              "worst run (%)", "best run (%)"]
+              "worst run (%)", "best run (%)", "Q1 (%)", "Q3 (%)"]
     body = []
     for r in rows:
         runs = f"{r.n_runs}" + (f" (+{r.n_incomplete} incomplete)" if r.n_incomplete else "")
         body.append([f"**{r.object_name}**" if r.role == "all" else r.object_name, r.role, r.condition,
                      r.similar or "-", runs, f"{fmt(r.mean)} ± {fmt(r.sd)}", fmt(r.median), fmt(r.worst),
-                     fmt(r.best)])
-    return _md(header, body, ["---", "---", "---", "---", "--:", "--:", "--:", "--:", "--:"])
+                     fmt(r.best), fmt(r.q1), fmt(r.q3)])
+    return _md(header, body, ["---"] * 4 + ["--:"] * 7)
 
 
 def _b(lo: float, hi: float) -> str:
@@ -88,7 +88,7 @@ def bounds_md(data: CampaignData) -> str:
             s = _b(lo, hi)
             changed = u is not None and p in d and (abs(lo - d[p][0]) > 1e-9 or abs(hi - d[p][1]) > 1e-9)
             cells.append(f"**{s}**" if changed else s)
-        used = "-" if u is None else f"{', '.join(u.targets)} ({len(u.run_ids)} runs)"
+        used = "-" if u is None else f"{', '.join(u.targets)} ({len(u.run_ids)} run{'s' if len(u.run_ids) != 1 else ''})"
         n_total = "-" if u is None or u.n_total is None else str(u.n_total)
         n_best = "-" if u is None or u.n_best is None else str(u.n_best)
         body.append([label, used, *cells, n_total, n_best])
