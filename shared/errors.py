@@ -97,6 +97,10 @@ class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
 
 
+class NoReplyError(TransportError):
+    """A request got no reply: the peer is not running, or access control denied this identity."""
+
+
 class InvalidTransitionError(FarmError):
     """An event that the run's state machine cannot accept in its current state (a bug or a
     stale/duplicate message); logged by the service, never silently re-routed."""
