@@ -328,6 +328,9 @@ class Coordinator:
         self._setup_info: dict[str, _SetupResult] = {}
         self._asking_points = 0
         self._executor = ThreadPoolExecutor(max_workers=config.proposal_threads, thread_name_prefix="bofarm-propose")
+        # set-ups may load PointNet and compute features (seconds): their own thread, so that
+        # they never hold up the asks of running runs
+        self._setup_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-setup")
         self._query_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-query")
         self._order = 0
         self._stopped = threading.Event()
@@ -337,6 +340,7 @@ class Coordinator:
     def close(self) -> None:
         self._stopped.set()
         self._executor.shutdown(wait=True, cancel_futures=True)
+        self._setup_executor.shutdown(wait=True, cancel_futures=True)
         self._query_executor.shutdown(wait=True, cancel_futures=True)
 
     def stop(self) -> None:
@@ -455,7 +459,7 @@ class Coordinator:
                 self._asking_points += cmd.n
                 self._executor.submit(self._do_ask, cmd)
             elif isinstance(cmd, Setup):
-                self._executor.submit(self._do_setup, cmd.spec)
+                self._setup_executor.submit(self._do_setup, cmd.spec)
             elif isinstance(cmd, Record):
                 self._record(m, cmd)
             elif isinstance(cmd, Started):
@@ -591,8 +595,14 @@ class Coordinator:
                     n_search=m.spec.budget.n_init + m.spec.budget.n_infill,
                 )
             )
+        snapshot = None
+        if m.bo is not None:
+            try:
+                snapshot = m.bo.to_state()
+            except Exception:  # noqa: BLE001 - an engine that failed may not snapshot
+                snapshot = None
         if self.store.get_run(m.run_id) is not None:
-            self.store.set_run_status(m.run_id, status, m.bo.to_state() if m.bo is not None else None)
+            self.store.set_run_status(m.run_id, status, snapshot)
         else:  # finished before it ever started (set-up failed, cancelled while waiting)
             from memory.records import RunRecord
 
@@ -646,7 +656,7 @@ class Coordinator:
     def submit(self, text: str, fmt: str = "yaml", filename: str | None = None) -> tuple[str, int]:
         """Validate and queue a campaign; return ``(campaign_id, n_runs)``. Raises ConfigError /
         UnknownObjectError with the offending fields (the loop carries on)."""
-        from memory.records import CampaignRecord, RunRecord
+        from memory.records import CampaignRecord
 
         where = filename or "campaign"
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
@@ -663,18 +673,10 @@ class Coordinator:
                 created_at=datetime.utcfromtimestamp(created),
             )
         )
+        # runs are derived from the stored campaign (expand_runs is deterministic): each is
+        # written when it starts (Started) or finishes, not here, so a large campaign is queued
+        # in one transaction
         specs = expand_runs(campaign, cid)
-        for spec in specs:
-            self.store.put_run(
-                RunRecord(
-                    run_id=spec.run_id,
-                    campaign_id=cid,
-                    object_name=spec.object_name,
-                    condition=spec.condition.value,
-                    seed=spec.bo_seed,
-                    status="pending",
-                )
-            )
         self._remember_objects(campaign)
         cs = self._add_campaign(cid, campaign, created, specs)
         known_done = not any(s.role == "known" for s in specs)
@@ -1005,6 +1007,8 @@ class CoordinatorService:
                 bo_restore=self.bo_restore,
                 config=self.coordinator_config,
             )
+            import coordinator.bo  # noqa: F401 - imported once here, not on the loop at the first submit
+
             self.coordinator.resume()
             for name in keys.CONTROL_NAMES:
                 self._queryables.append(self.session.declare_queryable(keys.control(name), self._on_query(name)))
