@@ -221,6 +221,16 @@ def load_campaign_data(store: MemoryStore, campaign: str) -> CampaignData:
             bounds=_bounds(r["bounds"]), n_scored=scored.get(r["run_id"], 0), n_failed=int(r["n_failed"]),
             final_scores=tuple(finals.get(r["run_id"], [])), n_final_expected=int(budget["n_final"])))
 
+    # runs the campaign file expands to but the coordinator has not stored yet (it writes a run
+    # when the run starts): listed as "not started"
+    have = {r.run_id for r in runs}
+    for run_id, obj, cond, role in expected_runs(cfg, cid):
+        if run_id not in have:
+            runs.append(RunInfo(
+                run_id=run_id, object_name=obj, condition=cond, role=role, status="not started",
+                similar_object=None, similar_distance=None, bounds=None, n_scored=0, n_failed=0,
+                final_scores=(), n_final_expected=int(budget["n_final"])))
+
     targets = [str(o) for o in cfg.get("objects", [])]
     seen = {r.object_name for r in runs if r.role == "target"}
     targets = [t for t in targets if t in seen] + sorted(seen - set(targets))
@@ -233,6 +243,21 @@ def load_campaign_data(store: MemoryStore, campaign: str) -> CampaignData:
         targets=targets, known=[k for k in known if any(r.object_name == k for r in runs)],
         conditions=conds, n_init=n_init, n_infill=n_infill, n_final=int(budget["n_final"]),
         runs=runs, evaluations=evaluations, bounds_used=_bounds_used(store, runs))
+
+
+def expected_runs(cfg: dict[str, Any], campaign_id: str) -> list[tuple[str, str, str, str]]:
+    """``(run_id, object, condition, role)`` of every run the stored campaign file expands to
+    (``coordinator.campaign.expand_runs``, deterministic); [] when the config is not a campaign
+    file of this version (e.g. written by another tool)."""
+    from pydantic import ValidationError
+
+    from coordinator.campaign import Campaign, expand_runs
+
+    try:
+        campaign = Campaign.model_validate(cfg)
+    except (ValidationError, ValueError, TypeError):
+        return []
+    return [(s.run_id, s.object_name, s.condition.value, s.role) for s in expand_runs(campaign, campaign_id)]
 
 
 def _bounds_used(store: MemoryStore, runs: list[RunInfo]) -> list[BoundsUsed]:

@@ -103,11 +103,13 @@ def _run(store: MemoryStore, rng: np.random.Generator, cid: str, run_id: str, ob
 def fill_campaign(store: MemoryStore, cid: str = "tiny-0a1b2c", name: str = "tiny", seed: int = 7,
                   runs: int = 3, unfinished: tuple[int, ...] = (), source: dict[str, str] | None = None,
                   budget: dict[str, int] | None = None, difficulty: dict[str, float] | None = None,
-                  gain: float = 12.0) -> list[str]:
+                  gain: float = 12.0, not_started: int = 0) -> list[str]:
     """Write one campaign; ``unfinished``: indices of target runs left running without finals
     (the first of them stopped in the infill phase). ``source``: target -> known object
     (default :data:`SOURCE`); ``difficulty``: target -> base score (default 45 / 60);
-    ``gain``: extra base score of ``bounds`` runs. Returns the run ids in order."""
+    ``gain``: extra base score of ``bounds`` runs; ``not_started``: the last k target runs are
+    not written at all (the coordinator stores a run when it starts). Returns the run ids
+    written, in order."""
     rng = np.random.default_rng(seed)
     source = dict(SOURCE if source is None else source)
     budget = dict(BUDGET if budget is None else budget)
@@ -131,9 +133,12 @@ def fill_campaign(store: MemoryStore, cid: str = "tiny-0a1b2c", name: str = "tin
             object_name=src, bounds=reduced(src), source_bounds=DEFAULT_SPACE.bounds(), source_runs=[run_id],
             n_total=n_s, n_best=int(0.35 * n_s), code_version="synthetic"))
     t = 0
+    n_targets = len(targets) * 2 * runs
     for k, obj in enumerate(targets):
         for cond in ("none", "bounds"):
             for _ in range(runs):
+                if t >= n_targets - not_started:
+                    return ids
                 base = (difficulty or {}).get(obj, 45.0 if k % 2 == 0 else 60.0) + (gain if cond == "bounds" else 0.0)
                 stop = t in unfinished
                 _run(store, rng, cid, rid(), obj, cond, seed=len(ids), base=base, budget=budget,

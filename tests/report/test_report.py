@@ -257,3 +257,17 @@ def test_a_campaign_without_runs_is_refused(tmp_path: Path) -> None:
         mem.put_campaign(CampaignRecord(campaign_id="empty-1", name="empty"))
     with MemoryStore.open(db, read_only=True) as mem, pytest.raises(ReportError, match="no runs"):
         build_report(mem, "empty-1", tmp_path / "out")
+
+
+def test_runs_not_started_yet_are_listed_from_the_campaign_file(tmp_path: Path) -> None:
+    db = tmp_path / "m.duckdb"
+    ids = make_db(db, not_started=2)  # the coordinator writes a run when it starts
+    with MemoryStore.open(db, read_only=True) as mem:
+        rep = build_report(mem, CID, tmp_path / "out")
+    missing = [f"{CID}/r{i:03d}" for i in (len(ids), len(ids) + 1)]
+    assert [r.run_id for r in rep.incomplete] == missing
+    assert all(r.status == "not started" and r.object_name == "tgt_b" and r.condition == "bounds"
+               for r in rep.incomplete)
+    rows = {(r["object_name"], r["condition"]): r for r in _csv(tmp_path / "out" / "results.csv")}
+    assert (rows["tgt_b", "bounds"]["n_runs"], rows["tgt_b", "bounds"]["n_incomplete"]) == ("1", "2")
+    assert "not started" in (tmp_path / "out" / "index.html").read_text()
