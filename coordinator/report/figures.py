@@ -204,7 +204,9 @@ def paired_means_figure(data: CampaignData, path: Path) -> Path:
     lo = min(m - s for m, s in stats.values())
     ax.set_ylim(max(-3, lo - 8), 106)
     ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left", framealpha=0.9)
+    ax.set_xlim(-0.6, len(objs) - 0.4)
+    fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncol=min(3, len(conds)), fontsize=8.5,
+               frameon=False)
     what = "without vs with meta-learning" if BASELINE in conds and len(conds) > 1 else "per condition"
     ax.set_title(f"Per-object mean final performance, {what}\n(number: gain over the baseline, points of %)"
                  f" — campaign {data.name}", fontsize=10.5)
