@@ -388,7 +388,7 @@ class Dispatcher:
             with self._lock:
                 n = 0
                 while item is not None:
-                    if item is _STOP:
+                    if item is _STOP or self._closed:  # after close() nobody reads events
                         return
                     try:
                         self._handle(item)
