@@ -14,9 +14,9 @@ Observation: ``score = 100·Binomial(15, p(x))/15`` (maximised). Reported: the *
 final evaluations on its chosen point (they do not change the point), baselines return their best
 observed point (random search, Optuna TPE and GP samplers, 30 trials each).
 
-Methods: ``bo`` (defaults: Picheny EQI on the latent sd, our Matérn-3/2 product GP),
-``bo_mlrmbo_eqi`` (mlrMBO's τ-for-τ² formula only), ``bo_noisy_sd`` (EQI fed the sd of a noisy
-observation), ``bo_mlrmbo`` (both, as mlrMBO does), ``bo_sklearn`` (sklearn ARD Matérn kernel),
+Methods: ``bo`` (the defaults: Picheny's EQI fed the noisy-observation sd, our Matérn-3/2
+product GP), ``bo_latent_sd`` (EQI on the latent sd), ``bo_mlrmbo`` (mlrMBO's τ-for-τ² formula),
+``bo_mlrmbo_latent_sd``, ``bo_sklearn`` / ``bo_sklearn_latent_sd`` (sklearn ARD Matérn kernel),
 ``random``, ``tpe``, ``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
 reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``.
 """
@@ -132,11 +132,13 @@ def run_optuna(p: Problem, seed: int, sampler_name: str) -> dict[str, float]:
 
 
 METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
-    "bo": lambda p, s: run_bo(p, s),
-    "bo_mlrmbo_eqi": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo"),
-    "bo_noisy_sd": lambda p, s: run_bo(p, s, eqi_sd="noisy"),
+    # every BO setting is spelled out, so a method's figures do not move with the defaults
+    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy"),
+    "bo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="latent"),
     "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy"),
-    "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern"),
+    "bo_mlrmbo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="latent"),
+    "bo_sklearn_latent_sd": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="latent"),
+    "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy"),
     "random": run_random,
     "tpe": lambda p, s: run_optuna(p, s, "tpe"),
     "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),

@@ -51,10 +51,11 @@ class BOConfig(BaseModel):
     n_final: int = Field(5, ge=1, description="repeated evaluations of the chosen point")
     beta: float = Field(0.65, gt=0.0, lt=1.0, description="EQI quantile level")
     eqi_variant: Literal["picheny", "mlrmbo"] = "picheny"
-    eqi_sd: Literal["latent", "noisy"] = Field(
-        "latent",
-        description="sd fed to EQI and q_min: 'latent' (Picheny 2013's kriging sd s_n) or 'noisy' "
-        "(the sd of a noisy observation, as mlrMBO passes DiceKriging's predicted se)",
+    eqi_sd: Literal["noisy", "latent"] = Field(
+        "noisy",
+        description="sd fed to EQI and q_min: 'noisy' (the GP's predictive sd of a noisy "
+        "observation, as algorithms.md pins and mlrMBO passes it) or 'latent' (the kriging sd of "
+        "the latent function, s_n in Picheny 2013)",
     )
     kernel: Kernel = "matern32"
     failure_policy: FailurePolicy = "repropose"
