@@ -24,6 +24,10 @@ class UnknownObjectError(BofarmError):
     """An object name that neither the catalogue nor the memory knows."""
 
 
+class UnknownCampaignError(BofarmError):
+    """A campaign id (or name) that the memory does not hold."""
+
+
 # --- Bayesian optimisation ---------------------------------------------------------------
 class BOError(BofarmError):
     """Misuse of an optimisation run (ask/tell protocol)."""
@@ -91,3 +95,17 @@ class ProtocolError(FarmError):
 
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
+
+
+class NoReplyError(TransportError):
+    """A request got no reply: the peer is not running, or access control denied this identity."""
+
+
+class InvalidTransitionError(FarmError):
+    """An event that the run's state machine cannot accept in its current state (a bug or a
+    stale/duplicate message); logged by the service, never silently re-routed."""
+
+
+# --- reports -----------------------------------------------------------------------------
+class ReportError(BofarmError):
+    """A report could not be written (output directory, nothing to report, ...)."""
