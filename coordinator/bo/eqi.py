@@ -18,11 +18,10 @@ CMA-ES ranking, where EQI underflows to 0 far from the data and every such point
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
-from functools import lru_cache
-
 from scipy.special import erfcx, ndtr, ndtri
 
 EQIVariant = Literal["picheny", "mlrmbo"]
