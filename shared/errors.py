@@ -37,6 +37,10 @@ class RunFinishedError(BOError):
     """An ask or tell after the run is done or aborted."""
 
 
+class RunAbortedError(RunFinishedError):
+    """The result of a run that was aborted (failure policy, too many failures)."""
+
+
 # --- simulation / evaluation -------------------------------------------------------------
 class EvaluationError(BofarmError):
     """An evaluation could not be carried out."""
@@ -87,3 +91,7 @@ class ProtocolError(FarmError):
 
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
+
+
+class NoReplyError(TransportError):
+    """A request got no reply: the peer is not running, or access control denied this identity."""
