@@ -123,12 +123,6 @@ class Detection:
         return self.candidates[0] if self.candidates else None
 
 
-def _disk(radius_px: float) -> np.ndarray:
-    r = max(1, int(math.ceil(radius_px)))
-    yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-    return (xx * xx + yy * yy) <= radius_px * radius_px + 1e-9
-
-
 def _finger_footprint_max(
     height: np.ndarray, geo: ImageGeometry, cx: float, cy: float, yaw: float, offset_mm: float
 ) -> float:
