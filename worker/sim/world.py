@@ -111,6 +111,7 @@ class BinWorld:
     _col: int = -1
     _vis: int = -1
     _static_h: np.ndarray | None = None
+    _raster_cache: dict = field(default_factory=dict)
     _wall_boxes: list = field(default_factory=list)
     _mesh_v: np.ndarray | None = None
 
@@ -417,12 +418,22 @@ class BinWorld:
         geo = self.geometry
         assert geo is not None
         hw = (self.settings.image_height, self.settings.image_width)
-        poses = [c.getBasePositionAndOrientation(b) for b in self.bodies]
-        pos = np.array([p for p, _ in poses], float) * 1000.0
-        rot = quat_to_matrix(np.array([q for _, q in poses], float))
-        verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]  # (B, 3T, 3) mm
-        tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
-        height = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, self._static_heights().copy())
+        # each object is drawn into its own map, kept while its pose is exactly unchanged
+        # (sleeping objects): the max over the maps equals drawing everything at once
+        height = self._static_heights().copy()
+        for b in self.bodies:
+            pose = c.getBasePositionAndOrientation(b)
+            key = (tuple(pose[0]), tuple(pose[1]))
+            hit = self._raster_cache.get(b)
+            if hit is None or hit[0] != key:
+                pos = np.array([pose[0]], float) * 1000.0  # (1, 3)
+                rot = quat_to_matrix(np.array([pose[1]], float))  # (1, 3, 3)
+                verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]
+                tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
+                layer = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, np.full(hw, -np.inf))
+                hit = (key, layer)
+                self._raster_cache[b] = hit
+            np.maximum(height, hit[1], out=height)
         if noise:
             height = height + self.rng.normal(0.0, DEPTH_NOISE_MM, size=height.shape)
         if rgb:
