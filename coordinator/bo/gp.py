@@ -205,6 +205,12 @@ class MaternProductGP:
             ex = np.concatenate([np.log(np.maximum(ex[:, :d], THETA_MIN)), ex[:, d:]], axis=1)
             inside = np.all((ex >= lo) & (ex <= hi), axis=1)
             starts = np.concatenate([ex[inside], starts], axis=0)
+        if not np.ptp(ys) > 0.0:
+            # every observation equal (e.g. all 0 % on a hard object): the likelihood has no
+            # finite optimum (the concentrated variance is 0). The data carry no signal, so keep
+            # a prior-like posterior: constant mean, θ = the design's ranges, half nugget, unit
+            # variance. EQI then favours points far from the design, i.e. it explores.
+            return self._fit_flat(X, ys, ranges)
         vals = self._batch_nll(starts, D, ys)
         order = np.argsort(vals, kind="stable")
         best_p, best_f = starts[order[0]], float(vals[order[0]])
@@ -228,7 +234,17 @@ class MaternProductGP:
         self.theta_ = np.exp(best_p[:d])
         self.alpha_ = float(best_p[d])
         self.nll_ = best_f
+        self.degenerate_ = False
         self._set_posterior(X, ys, beta=None, v=None)
+        return self
+
+    def _fit_flat(self, X: np.ndarray, ys: np.ndarray, ranges: np.ndarray) -> MaternProductGP:
+        """Posterior for a constant objective (see :meth:`fit`); ``degenerate_`` is set."""
+        self.theta_ = np.asarray(ranges, dtype=float).copy()
+        self.alpha_ = 0.5
+        self.nll_ = float("nan")
+        self.degenerate_ = True
+        self._set_posterior(X, ys, beta=0.0, v=1.0)
         return self
 
     def _set_posterior(self, X: np.ndarray, ys: np.ndarray, beta: float | None, v: float | None) -> None:

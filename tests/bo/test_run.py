@@ -324,3 +324,18 @@ def test_final_choice_is_best_posterior_mean_with_seeded_ties() -> None:
             again.tell(p.iteration, 90.0 if p.iteration < 2 else 10.0)
         assert again.to_state()["final_iteration"] == run.result.best_iteration  # seeded, repeatable
     assert chosen == {0, 1}
+
+
+@pytest.mark.parametrize("kernel", ["matern32", "sklearn_ard_matern"])
+def test_constant_objective_still_explores_and_finishes(kernel: str) -> None:
+    """All scores 0 (a hopeless object): the GP has no signal, the run still proposes distinct
+    in-bounds points and finishes, instead of failing on a degenerate likelihood."""
+    run = BORun(SPACE3, BOConfig(kernel=kernel, **FAST), seed=3)
+    seen = []
+    while not run.done:
+        for p in run.ask():
+            seen.append(tuple(p.params.values()))
+            run.tell(p.iteration, 0.0)
+    assert run.phase is Phase.DONE and run.result.final_mean == 0.0
+    search = seen[: FAST["n_init"] + FAST["n_infill"]]
+    assert len(set(search)) == len(search)
