@@ -23,7 +23,10 @@ import numpy as np
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
-CACHE_VERSION = 4
+CACHE_VERSION = 5
+#: each convex piece keeps at most this many hull vertices (a merged piece can have 200+; the
+#: narrow phase costs grow with them: elbow heaps stepped ~27 % faster at 32 than uncapped)
+MAX_HULL_VERTICES = 32
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
@@ -172,6 +175,32 @@ def merge_pieces(pieces: list[np.ndarray], max_pieces: int) -> list[np.ndarray]:
     return pieces
 
 
+def reduce_hull_vertices(points: np.ndarray, max_vertices: int = MAX_HULL_VERTICES) -> np.ndarray:
+    """At most ``max_vertices`` of the convex hull vertices of ``points`` ``(k, 3)``.
+
+    Farthest-point selection among the hull vertices, starting from the one farthest from their
+    centroid: the extremal corners are kept, so the reduced hull is an inner approximation that
+    keeps most of the volume (see docs/simulator.md). Deterministic for a given input.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.asarray(points, dtype=float)
+    try:
+        pts = pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        return pts
+    if len(pts) <= max_vertices:
+        return pts
+    d_c = ((pts - pts.mean(axis=0)) ** 2).sum(axis=1)
+    idx = [int(np.argmax(d_c))]
+    d = ((pts - pts[idx[0]]) ** 2).sum(axis=1)
+    while len(idx) < max_vertices:
+        i = int(np.argmax(d))
+        idx.append(i)
+        d = np.minimum(d, ((pts - pts[i]) ** 2).sum(axis=1))
+    return pts[sorted(idx)]
+
+
 def _render_mesh(mesh):  # trimesh.Trimesh -> trimesh.Trimesh
     """The visual (rendered) mesh: ``mesh`` as is (see docs/simulator.md, rendering cost)."""
     return mesh
@@ -222,7 +251,7 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
     pieces = _read_obj_pieces(tmp / "vhacd.obj") if (tmp / "vhacd.obj").is_file() else []
     if not pieces:  # V-HACD failed (degenerate input): fall back to the convex hull
         pieces = [np.asarray(mesh.convex_hull.vertices)]
-    pieces = merge_pieces(pieces, max_pieces)
+    pieces = [reduce_hull_vertices(p) for p in merge_pieces(pieces, max_pieces)]
     names = []
     for i, pts in enumerate(pieces):
         _write_hull_obj(pts, tmp / f"hull_{i}.obj")

@@ -90,6 +90,32 @@ def rasterize_max(
     return out
 
 
+def rasterize_box(
+    tris_mm: np.ndarray, shape: tuple[int, int], x0_mm: float, y0_mm: float, px_mm: float,
+) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
+    """Draw one object's triangles into a layer cropped to their pixel footprint.
+
+    Returns ``((r0, r1, c0, c1), layer)`` with ``layer: (r1 - r0, c1 - c0)`` (``-inf`` where
+    nothing is drawn), so that ``max(full[r0:r1, c0:c1], layer)`` equals drawing ``tris_mm``
+    with :func:`rasterize_max` into the full ``shape`` (to ~1e-13 mm: the sub-grid's origin is
+    shifted); ``None`` when the footprint lies outside the image.
+    """
+    h, w = shape
+    t = np.asarray(tris_mm, dtype=float)
+    if t.size == 0:
+        return None
+    u = (t[:, :, 0] - x0_mm) / px_mm - 0.5
+    v = (y0_mm - t[:, :, 1]) / px_mm - 0.5
+    c0, c1 = max(0, int(np.floor(u.min()))), min(w, int(np.ceil(u.max())) + 1)
+    r0, r1 = max(0, int(np.floor(v.min()))), min(h, int(np.ceil(v.max())) + 1)
+    if c0 >= c1 or r0 >= r1:
+        return None
+    # the sub-grid of pixels (r0.., c0..) is the full grid shifted by (c0, r0) pixels
+    layer = np.full((r1 - r0, c1 - c0), -np.inf)
+    rasterize_max(t, (r1 - r0, c1 - c0), x0_mm + c0 * px_mm, y0_mm - r0 * px_mm, px_mm, layer)
+    return (r0, r1, c0, c1), layer
+
+
 def box_triangles(half: np.ndarray, pos: np.ndarray) -> np.ndarray:
     """The two top triangles ``(2, 3, 3)`` of an axis-aligned box (m in, mm out)."""
     hx, hy, hz = (np.asarray(half, float) * 1000.0)

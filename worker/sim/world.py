@@ -34,6 +34,10 @@ CAMERA_Z = 1.0
 VIEW_HALF_X = 0.18
 VIEW_HALF_Y = 0.135
 RASTER_MAX_EDGE_MM = 15.0  # triangles are split to this size once, for the depth rasteriser
+#: an object's depth layer is redrawn only when it moved (any point) more than this since it was
+#: drawn: under half a pixel (1.125 mm) and under the sensor noise (0.8 mm sd); a woken heap
+#: creeps by tenths of a mm per attempt and would otherwise be redrawn every frame
+RASTER_POSE_TOL_MM = 0.5
 DEPTH_NOISE_MM = 0.8  # Gaussian sensor noise (sd) added to every height pixel
 #: an object is "escaped" (physics blow-up) beyond this distance from the bin centre (m)
 WORLD_RADIUS = 3.0
@@ -56,6 +60,8 @@ LIFT_SPEED = 0.4
 HOLD_TIME = 0.1
 TRANSPORT_ACCEL = 10.0  # m/s^2, bang-bang horizontal move of the acceleration test
 TRANSPORT_TIME = 0.2
+#: while carrying, collisions with the frozen heap return once a carried body fell this far (m)
+ISOLATION_DROP = 0.02
 SLIP_LIMIT = 0.02  # m: moving more than this relative to the gripper after the lift is a slip
 SETTLE_SPEED = 0.02  # m/s (and rad/s x 0.05 m): below this the heap counts as settled
 
@@ -114,6 +120,9 @@ class BinWorld:
     _raster_cache: dict = field(default_factory=dict)
     _wall_boxes: list = field(default_factory=list)
     _mesh_v: np.ndarray | None = None
+    _mesh_radius_mm: float = 0.0
+    _isolation: tuple | None = None  # (held bodies, frozen bodies, held z at the start) while carrying
+    _isolated: bool = False
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -154,6 +163,7 @@ class BinWorld:
         tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
         tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
         w._mesh_v = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
+        w._mesh_radius_mm = float(np.linalg.norm(w._mesh_v, axis=1).max())  # the origin is the COM
         if w._col < 0 or w._vis < 0:
             from shared.errors import MeshError
 
@@ -404,6 +414,14 @@ class BinWorld:
             self._static_h = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, base)
         return self._static_h
 
+    def _pose_close(self, drawn, pose) -> bool:
+        """True when ``pose`` moves no point of the object more than ``RASTER_POSE_TOL_MM``
+        from where it was when its layer was drawn (``drawn``): the layer is then reused."""
+        dp = math.dist(drawn[0], pose[0]) * 1000.0
+        dot = min(1.0, abs(sum(a * b for a, b in zip(drawn[1], pose[1]))))
+        angle = 2.0 * math.acos(dot)
+        return dp + angle * self._mesh_radius_mm <= RASTER_POSE_TOL_MM
+
     def render_height_mm(self, *, noise: bool = True, rgb: bool = False):
         """Top-down orthographic height map ``(H, W)`` in mm above the bin floor (+ RGB if asked).
 
@@ -412,28 +430,30 @@ class BinWorld:
         picture from the perspective camera (for people, not for the pipeline). Noise:
         Gaussian ``DEPTH_NOISE_MM`` sd from the world's RNG.
         """
-        from worker.sim.raster import quat_to_matrix, rasterize_max
+        from worker.sim.raster import quat_to_matrix, rasterize_box
 
         c = self.client
         geo = self.geometry
         assert geo is not None
         hw = (self.settings.image_height, self.settings.image_width)
-        # each object is drawn into its own map, kept while its pose is exactly unchanged
-        # (sleeping objects): the max over the maps equals drawing everything at once
+        # each object is drawn into its own layer (cropped to its footprint), kept while its
+        # pose stays within RASTER_POSE_TOL_MM of the pose it was drawn at (sleeping or barely
+        # moved objects); the max over the layers equals drawing them all at once
         height = self._static_heights().copy()
         for b in self.bodies:
             pose = c.getBasePositionAndOrientation(b)
-            key = (tuple(pose[0]), tuple(pose[1]))
             hit = self._raster_cache.get(b)
-            if hit is None or hit[0] != key:
+            if hit is None or not self._pose_close(hit[0], pose):
                 pos = np.array([pose[0]], float) * 1000.0  # (1, 3)
                 rot = quat_to_matrix(np.array([pose[1]], float))  # (1, 3, 3)
                 verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]
                 tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
-                layer = rasterize_max(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm, np.full(hw, -np.inf))
-                hit = (key, layer)
+                hit = (pose, rasterize_box(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm))
                 self._raster_cache[b] = hit
-            np.maximum(height, hit[1], out=height)
+            box = hit[1]
+            if box is not None:
+                (r0, r1, c0, c1), layer = box
+                np.maximum(height[r0:r1, c0:c1], layer, out=height[r0:r1, c0:c1])
         if noise:
             height = height + self.rng.normal(0.0, DEPTH_NOISE_MM, size=height.shape)
         if rgb:
@@ -523,10 +543,51 @@ class BinWorld:
         # the grasped object has left the heap: freeze the rest of the heap until the gripper
         # has gone (it settles afterwards), so hold and transport only simulate what is held
         held_now = set(self._touching())
-        for b in self.bodies:
-            if b not in held_now:
-                c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_SLEEP)
-        self.step(int(HOLD_TIME / self.settings.dt))
+        for h in sorted(held_now):  # what hangs on the load (a hooked ring) stays part of it
+            held_now |= {cp[2] for cp in c.getContactPoints(bodyA=h) if cp[2] in self.bodies}
+        frozen = [b for b in self.bodies if b not in held_now]
+        for b in frozen:
+            c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_SLEEP)
+        # ... and keep it asleep: Bullet joins bodies whose bounding boxes overlap into one
+        # simulation island and wakes the whole island, so the gripper and what it carries stop
+        # colliding with the frozen heap until something falls out of the fingers (then the
+        # heap is solid again before the falling object can reach it)
+        self._isolation = (sorted(held_now), frozen,
+                           {b: c.getBasePositionAndOrientation(b)[0][2] for b in held_now})
+        self._set_isolated(True)
+        try:
+            return self._hold_and_transport(held0, pre_z, guard, lifted, orn, steps0)
+        finally:
+            self._set_isolated(False)
+
+    def _set_isolated(self, on: bool) -> None:
+        """Disable (``on``) or restore collisions between the gripper + held bodies and the
+        frozen heap (``self._isolation``); restoring is done once."""
+        if self._isolation is None or self._isolated == on:
+            return
+        c = self.client
+        held, frozen, _ = self._isolation
+        for o in frozen:
+            for link in (-1, 0, 1):
+                c.setCollisionFilterPair(self.gripper, o, link, -1, 0 if on else 1)
+            for h in held:
+                c.setCollisionFilterPair(h, o, -1, -1, 0 if on else 1)
+        self._isolated = on
+
+    def _step_carrying(self, n: int = 1) -> None:
+        """Step while the gripper carries its load over the frozen heap: collisions with the
+        heap come back as soon as a carried body has fallen ``ISOLATION_DROP`` below where it was."""
+        for _ in range(n):
+            self.step()
+            if self._isolated and self._isolation is not None:
+                for b, z0 in self._isolation[2].items():
+                    if self.client.getBasePositionAndOrientation(b)[0][2] < z0 - ISOLATION_DROP:
+                        self._set_isolated(False)
+                        break
+
+    def _hold_and_transport(self, held0, pre_z, guard: bool, lifted, orn, steps0: int) -> GraspResult:
+        c = self.client
+        self._step_carrying(int(HOLD_TIME / self.settings.dt))
         held = [b for b in self._touching() if c.getBasePositionAndOrientation(b)[0][2] > pre_z.get(b, 0.0) + 0.5 * LIFT_HEIGHT]
         sim_t = lambda: (self.clock.steps - steps0) * self.settings.dt  # noqa: E731
         if not held:
@@ -546,8 +607,8 @@ class BinWorld:
                 TRANSPORT_ACCEL * half * half - 0.5 * TRANSPORT_ACCEL * (2 * half - t) ** 2)
             p = p0 + np.array([d, 0.0, 0.0])
             c.changeConstraint(self.grip_cid, [float(v) for v in p], orn, maxForce=400)
-            self.step()
-        self.step(int(0.05 / self.settings.dt))
+            self._step_carrying()
+        self._step_carrying(int(0.05 / self.settings.dt))
         still = body in self._touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
         slip = float(np.linalg.norm(self._relative(body) - rel0))
         if not still or slip > SLIP_LIMIT:

@@ -9,7 +9,7 @@ import pytest
 
 from shared.errors import SearchSpaceError
 from worker.sim.pipeline import DEFAULT_POINT, GraspParams, ImageGeometry, detect
-from worker.sim.raster import box_triangles, rasterize_max, split_long_edges
+from worker.sim.raster import box_triangles, rasterize_box, rasterize_max, split_long_edges
 
 H, W, PX = 120, 160, 2.0  # a 320 x 240 mm view at 2 mm per pixel, centred on the origin
 
@@ -103,3 +103,19 @@ def test_split_long_edges_keeps_the_surface() -> None:
     assert edges.max() <= 10.0 + 1e-9
     area = 0.5 * np.abs(np.cross(parts[:, 1] - parts[:, 0], parts[:, 2] - parts[:, 0])[:, 2]).sum()
     assert area == pytest.approx(150.0)
+
+
+def test_rasterize_box_equals_drawing_into_the_full_map() -> None:
+    rng = np.random.default_rng(4)
+    tris = np.concatenate([box_triangles(np.array([0.02, 0.015, 0.01]), np.array([0.03, -0.02, 0.01])),
+                           box_triangles(np.array([0.005, 0.03, 0.02]), np.array([0.035, -0.01, 0.02]))])
+    tris = tris + rng.normal(0.0, 0.3, size=tris.shape)  # tilted, off-grid triangles
+    full = rasterize_max(tris, (H, W), -W * PX / 2, H * PX / 2, PX, np.full((H, W), -np.inf))
+    (r0, r1, c0, c1), layer = rasterize_box(tris, (H, W), -W * PX / 2, H * PX / 2, PX)
+    crop = np.full((H, W), -np.inf)
+    crop[r0:r1, c0:c1] = layer
+    assert np.array_equal(np.isfinite(full), np.isfinite(crop))
+    assert np.allclose(full[np.isfinite(full)], crop[np.isfinite(crop)], atol=1e-9)
+    assert (r1 - r0) * (c1 - c0) < H * W / 4  # the layer is cropped to the footprint
+    far = box_triangles(np.array([0.01, 0.01, 0.01]), np.array([5.0, 0.0, 0.01]))  # outside the view
+    assert rasterize_box(far, (H, W), -W * PX / 2, H * PX / 2, PX) is None

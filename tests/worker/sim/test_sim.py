@@ -14,7 +14,7 @@ from shared.errors import MeshError, SearchSpaceError, UnknownObjectError
 from shared.evaluation import AttemptStatus, EvalRequest, EvalStatus, SimSettings
 from shared.objects import ObjectSpec
 from worker.sim import DEFAULT_POINT, BinPickingSim, GraspParams, evaluate
-from worker.sim.assets import merge_pieces, prepare_assets
+from worker.sim.assets import MAX_HULL_VERTICES, merge_pieces, prepare_assets, reduce_hull_vertices
 
 SMALL = SimSettings(attempts=3, n_instances=4)
 #: a point that picks the test box well (opening wider than the box, pads mid-height)
@@ -164,6 +164,58 @@ def test_merge_pieces_respects_the_limit() -> None:
     merged = merge_pieces(pieces, 4)
     assert len(merged) == 4
     assert sum(len(p) for p in merged) == 90  # every vertex kept in some hull
+
+
+def test_hull_vertex_reduction_keeps_the_extremes_and_most_volume() -> None:
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(400, 3))
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)  # points on a sphere: all are hull vertices
+    red = reduce_hull_vertices(pts, 32)
+    assert len(red) == 32 and np.array_equal(red, reduce_hull_vertices(pts, 32))  # deterministic
+    assert all(any(np.array_equal(r, p) for p in pts) for r in red)  # a subset: an inner hull
+    assert ConvexHull(red).volume > 0.75 * ConvexHull(pts).volume
+    few = rng.random((10, 3))
+    assert len(reduce_hull_vertices(few, 32)) == len(ConvexHull(few).vertices)  # small hulls untouched
+
+
+def test_cached_hulls_respect_the_vertex_cap(tmp_path: Path) -> None:
+    mesh = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=3, radius=0.03).export(mesh)  # V-HACD gives a 64-vertex hull
+    hulls = prepare_assets(mesh, 6).hull_files
+    assert len(hulls) >= 1
+    for f in hulls:
+        assert len(trimesh.load(f, force="mesh").vertices) <= MAX_HULL_VERTICES
+
+
+def test_carried_load_is_isolated_from_the_frozen_heap_only_while_carried(box: tuple[ObjectSpec, Path]) -> None:
+    """During hold and transport the gripper and its load stop colliding with the frozen heap
+    (so the heap stays asleep); afterwards every collision pair is back."""
+    spec, path = box
+    with BinPickingSim(spec, path, SimSettings(attempts=4, n_instances=4), seed=3) as sim:
+        w = sim.world
+        seen = []
+        orig = w._set_isolated
+
+        def spy(on: bool) -> None:
+            orig(on)
+            seen.append((on, w._isolated))
+
+        w._set_isolated = spy  # type: ignore[method-assign]
+        statuses = [sim.attempt(i, GraspParams.from_point(GOOD)).outcome.status for i in range(4)]
+        assert any(s in (AttemptStatus.DELIVERED, AttemptStatus.DROPPED) for s in statuses)
+        assert (True, True) in seen and seen[-1] == (False, False) and not w._isolated
+        # collisions really are back: a heap object dropped onto another one rests on it
+        a, b = w.bodies[0], w.bodies[1]
+        w.client.resetBasePositionAndOrientation(a, [0, 0, 0.015], [0, 0, 0, 1])
+        w.client.resetBasePositionAndOrientation(b, [0, 0, 0.06], [0, 0, 0, 1])
+        for o in w.bodies[2:]:
+            w.client.resetBasePositionAndOrientation(o, [0.1 * (o % 2) - 0.05, 0.08, 0.015], [0, 0, 0, 1])
+        w.client.resetBasePositionAndOrientation(w.gripper, [0, 0, 0.04], [0, 0, 0, 1])  # where it carried
+        w.park()
+        w.settle(max_time=1.0, wake=True)
+        assert w.client.getBasePositionAndOrientation(b)[0][2] > 0.03
 
 
 def test_catalogue_object_with_a_multi_piece_decomposition(tmp_path: Path) -> None:
