@@ -66,6 +66,21 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(spearmanr(a, b).statistic)
 
 
+def profile(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Parameter-effect profile ``(d,)``: Spearman ρ of each column of ``X (k, d)`` with the
+    scores ``y (k,)`` (NaN scores left out; 0 where a column or the scores are constant)."""
+    ok = ~np.isnan(y)
+    r = [spearman(X[ok, j], y[ok]) for j in range(X.shape[1])]
+    return np.nan_to_num(np.array(r, float))
+
+
+def profile_r(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson correlation of two effect profiles (NaN when either is flat)."""
+    if np.std(a) == 0 or np.std(b) == 0:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
 def top_set(scores: np.ndarray, frac: float, rng_seed: int = 0) -> set[int]:
     """Indices of the best ``frac`` of scores; ties broken by a fixed random order."""
     k = max(1, int(round(frac * len(scores))))
@@ -140,6 +155,9 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         v = [done.get((name, f"r{i}"), {}).get("score") for i in range(k)]
         S[name] = np.array([x if x is not None else np.nan for x in v], float)
     fam = {n: C.get(n).family for n in objects}
+    sets = param_sets(args.k, args.param_seed)[:k]
+    X = np.array([[p[n] for n in DEFAULT_SPACE.names] for p in sets])
+    prof = {n: profile(X, S[n]) for n in objects}
     lines = [
         "# Simulator landscape: do similar objects share good parameter regions?",
         "",
@@ -150,10 +168,10 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         "",
         "## Similar pairs",
         "",
-        "| target | known | Spearman ρ | top-35 % overlap | mean score (target / known) |",
-        "|---|---|---|---|---|",
+        "| target | known | Spearman ρ | top-35 % overlap | effect-profile r | mean score (target / known) | zero scores (target / known) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    sim_rho, sim_ov = [], []
+    sim_rho, sim_ov, sim_pr = [], [], []
     for a, b in C.pairs():
         if a not in S or b not in S:
             continue
@@ -162,10 +180,13 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         ov = len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35)))
         sim_rho.append(rho)
         sim_ov.append(ov)
-        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} | {np.nanmean(S[a]):.1f} / {np.nanmean(S[b]):.1f} |")
-    lines += ["", "## Dissimilar pairs (fixed list)", "", "| target | other | Spearman ρ | top-35 % overlap |",
-              "|---|---|---|---|"]
-    dis_rho, dis_ov = [], []
+        pr = profile_r(prof[a], prof[b])
+        sim_pr.append(pr)
+        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} | {pr:+.2f} | {np.nanmean(S[a]):.1f} / {np.nanmean(S[b]):.1f} | "
+                     f"{np.nanmean(S[a] == 0):.0%} / {np.nanmean(S[b] == 0):.0%} |")
+    lines += ["", "## Dissimilar pairs (fixed list)", "", "| target | other | Spearman ρ | top-35 % overlap | effect-profile r |",
+              "|---|---|---|---|---|"]
+    dis_rho, dis_ov, dis_pr = [], [], []
     for a, b in C.dissimilar_pairs():
         if a not in S or b not in S:
             continue
@@ -174,8 +195,10 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         ov = len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35)))
         dis_rho.append(rho)
         dis_ov.append(ov)
-        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} |")
-    cross_rho, cross_ov = [], []
+        pr = profile_r(prof[a], prof[b])
+        dis_pr.append(pr)
+        lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} | {pr:+.2f} |")
+    cross_rho, cross_ov, cross_pr = [], [], []
     for a, b in combinations(objects, 2):
         if fam[a] is not None and fam[a] == fam[b]:
             continue
@@ -184,6 +207,7 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         if not math.isnan(r):
             cross_rho.append(r)
             cross_ov.append(len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35))))
+            cross_pr.append(profile_r(prof[a], prof[b]))
 
     def ms(x: list[float]) -> str:
         x = [v for v in x if not math.isnan(v)]
@@ -193,11 +217,15 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         "",
         "## Summary",
         "",
-        "| group | Spearman ρ (mean ± sd) | top-35 % overlap (mean ± sd; chance 0.35) |",
-        "|---|---|---|",
-        f"| similar pairs | {ms(sim_rho)} | {ms(sim_ov)} |",
-        f"| dissimilar pairs (fixed list) | {ms(dis_rho)} | {ms(dis_ov)} |",
-        f"| every cross-family pair | {ms(cross_rho)} | {ms(cross_ov)} |",
+        "| group | Spearman ρ (mean ± sd) | top-35 % overlap (mean ± sd; chance 0.35) | effect-profile r (mean ± sd) |",
+        "|---|---|---|---|",
+        f"| similar pairs | {ms(sim_rho)} | {ms(sim_ov)} | {ms(sim_pr)} |",
+        f"| dissimilar pairs (fixed list) | {ms(dis_rho)} | {ms(dis_ov)} | {ms(dis_pr)} |",
+        f"| every cross-family pair | {ms(cross_rho)} | {ms(cross_ov)} | {ms(cross_pr)} |",
+        "",
+        "Effect-profile r: the Pearson correlation of two objects' parameter-effect profiles (the 9 Spearman "
+        "ρ between each parameter's value and the score over the random sets): do the same parameters "
+        "matter, in the same direction? It is less sensitive than the score ρ to objects that score 0 on most sets.",
         "",
         "## Per object: default point and which parameters matter",
         "",
@@ -208,8 +236,6 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         "| object | family | default score mean ± sd | random-set mean / max | strongest parameters |",
         "|---|---|---|---|---|",
     ]
-    sets = param_sets(args.k, args.param_seed)[:k]
-    X = np.array([[p[n] for n in DEFAULT_SPACE.names] for p in sets])
     for name in objects:
         d = [done.get((name, f"d{s}"), {}).get("score") for s in range(args.default_seeds)]
         d = [x for x in d if x is not None]

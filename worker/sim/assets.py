@@ -3,7 +3,8 @@
 A mesh file (OBJ/STL/PLY, in **metres**) is checked (non-empty, finite, manifold edges, sane
 scale), centred on its centre of mass, and split into at most ``max_pieces`` convex pieces with
 ``pybullet.vhacd`` (pieces beyond the limit are merged greedily, the pair whose merged hull adds
-the least volume first). The result lives in ``$BOFARM_CACHE_DIR/sim/<sha256>-<pieces>-v1/``
+the least volume first), each piece cut to ``MAX_HULL_VERTICES`` hull vertices. The result
+lives in ``$BOFARM_CACHE_DIR/sim/<sha256>-<pieces>-v<CACHE_VERSION>/``
 (default ``~/.cache/bofarm``): ``visual.obj`` (the centred mesh), ``hull_<i>.obj`` (one convex
 piece each) and ``meta.json``; it is computed once per (mesh bytes, max pieces) and reused.
 """
