@@ -1023,6 +1023,7 @@ class CoordinatorService:
         self.assets: Any = None
         self.coordinator: Coordinator | None = None
         self._queryables: list[Any] = []
+        self.hello: Any = None  # coordinator.hello.HelloServer (version skew refusals)
         self._thread: threading.Thread | None = None
 
     def start(self, *, background: bool = True) -> CoordinatorService:
@@ -1036,6 +1037,9 @@ class CoordinatorService:
         try:
             self.store = MemoryStore.open(self.db)
             self.session = open_session(self.transport)
+            from coordinator.hello import HelloServer
+
+            self.hello = HelloServer(self.session)  # first: a peer of another version is told at once
             self.dispatcher = Dispatcher(self.session, self.dispatch_config or DispatchConfig())
             resolver = ObjectResolver(self.store)
             self.assets = AssetServer(self.session, resolver.asset)
@@ -1105,6 +1109,9 @@ class CoordinatorService:
             except Exception:  # noqa: BLE001,S110 - closing anyway
                 pass
         self._queryables.clear()
+        if self.hello is not None:
+            _close(self.hello)
+            self.hello = None
         if self.assets is not None:
             _close(self.assets)
             self.assets = None

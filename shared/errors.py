@@ -93,6 +93,10 @@ class ProtocolError(FarmError):
     """A malformed, unknown-kind or wrong-version wire message."""
 
 
+class VersionSkewError(ProtocolError):
+    """The peer speaks another protocol version (``shared.protocol.PROTOCOL_VERSION``): upgrade one side."""
+
+
 class TransportError(FarmError):
     """Zenoh could not connect, or a request got no reply (possibly denied by access control)."""
 

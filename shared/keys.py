@@ -6,6 +6,7 @@ Layout (``v1`` is the protocol generation; see docs/protocol.md)::
     bofarm/v1/liveliness/worker/{worker_id}/slots/{n}  liveliness token of a worker with n slots
     bofarm/v1/asset/{sha256}                           queryable of the coordinator's AssetServer
     bofarm/v1/control/{submit,cancel,status,list,query} the coordinator's control queryables
+    bofarm/hello                                       the coordinator's version hello (no generation)
 
 Identifiers are checked before they go into a key: a ``/``, ``*``, ``$`` or ``?`` in a worker id
 would silently change what the key matches.
@@ -18,6 +19,12 @@ import re
 from shared.errors import ProtocolError
 
 PREFIX = "bofarm/v1"
+
+#: The coordinator's version-hello queryable. Deliberately *outside* the versioned prefix and never
+#: changed: peers of any protocol version meet here and learn each other's version
+#: (``shared.protocol.check_coordinator_version``), so a skew is refused with a clear message
+#: instead of silently matching nothing.
+HELLO = "bofarm/hello"
 
 _ID = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")

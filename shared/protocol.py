@@ -221,3 +221,84 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
         )
         raise ProtocolError(f"invalid {kind!r} message: {errs}") from None
     return msg
+
+
+# --- version hello (refusing a peer of another protocol version) -------------------------------
+# A peer of another protocol version cannot be told so with a versioned Message (decode refuses
+# it) nor on a versioned key (``bofarm/v1/...`` never meets ``bofarm/v2/...``). So the hello is
+# a tiny plain-JSON exchange on the version-independent key ``keys.HELLO``, whose format never
+# changes: the worker/CLI sends ``{"hello": "bofarm", "protocol": M, "role": ..., "id": ...}``, the
+# coordinator answers ``{"hello": "bofarm", "protocol": N, "role": "coordinator"}``; each side
+# compares and the one that differs is refused on both sides (docs/protocol.md, "Versions").
+HELLO_ROLES = ("worker", "cli", "coordinator")
+
+
+def hello_payload(role: str, peer_id: str | None = None) -> bytes:
+    """The hello of this process (``role`` in :data:`HELLO_ROLES`), with this side's version."""
+    if role not in HELLO_ROLES:
+        raise ProtocolError(f"unknown hello role {role!r}; known: {', '.join(HELLO_ROLES)}")
+    import json
+
+    return json.dumps({"hello": "bofarm", "protocol": PROTOCOL_VERSION, "role": role, "id": peer_id}).encode()
+
+
+def parse_hello(data: bytes | bytearray | memoryview | str) -> tuple[int, str, str | None]:
+    """``(protocol, role, id)`` of a hello; :class:`ProtocolError` if it is not one."""
+    raw = data.encode() if isinstance(data, str) else bytes(data)
+    try:
+        obj = pydantic_core.from_json(raw, allow_inf_nan=False)
+    except ValueError:
+        raise ProtocolError(f"hello is not valid JSON: {_short(raw)!r}") from None
+    if not isinstance(obj, dict) or obj.get("hello") != "bofarm":
+        raise ProtocolError(f"not a bofarm hello: {_short(raw)!r}")
+    v, role, peer = obj.get("protocol"), obj.get("role"), obj.get("id")
+    if not isinstance(v, int) or isinstance(v, bool) or role not in HELLO_ROLES:
+        raise ProtocolError(f"hello without an integer 'protocol' and a known 'role': {_short(raw)!r}")
+    if peer is not None and not isinstance(peer, str):
+        raise ProtocolError(f"hello 'id' must be a string: {_short(raw)!r}")
+    return v, role, peer[:128] if peer else None
+
+
+def skew_message(role: str, coordinator_v: int, mine: int) -> str:
+    """What a worker (``role="worker"``) or CLI (``"cli"``) says when the coordinator speaks
+    another version (one line, with what to do)."""
+    who = "this farm CLI" if role == "cli" else f"this {role}"
+    older = "this machine" if mine < coordinator_v else "the coordinator"
+    return (
+        f"coordinator speaks protocol v{coordinator_v}, {who} v{mine}: upgrade {older} so both run "
+        "the same bofarm release (`farm --version` on both; docs/operations.md, 'Upgrading')"
+    )
+
+
+def check_coordinator_version(
+    session: Any, role: str, peer_id: str | None = None, *, timeout_s: float = 1.0, wait_s: float = 0.0
+) -> int | None:
+    """Ask the coordinator (over ``session``) which protocol version it speaks.
+
+    Returns its version when it equals :data:`PROTOCOL_VERSION`; raises
+    :class:`~shared.errors.VersionSkewError` (message: :func:`skew_message`) when it differs —
+    the coordinator logs and counts the refusal on its side; returns ``None`` when no coordinator
+    answered within ``timeout_s`` (retrying for up to ``wait_s`` more seconds, e.g. while a
+    coordinator is still starting): the caller goes on, its own requests will say what is wrong.
+    """
+    import time
+
+    from shared import keys
+    from shared.errors import VersionSkewError
+
+    deadline = time.monotonic() + wait_s
+    payload = hello_payload(role, peer_id)
+    while True:
+        for rep in session.get(keys.HELLO, payload=payload, timeout=timeout_s):
+            if rep.ok is None:
+                continue
+            try:
+                v, _, _ = parse_hello(rep.ok.payload.to_bytes())
+            except ProtocolError:
+                continue
+            if v != PROTOCOL_VERSION:
+                raise VersionSkewError(skew_message(role, v, PROTOCOL_VERSION))
+            return v
+        if time.monotonic() >= deadline:
+            return None
+        time.sleep(0.2)

@@ -265,6 +265,13 @@ class ControlClient:
             self._session = open_session(cfg)
         except TransportError as e:
             raise self._no_answer("could not connect") from e
+        from shared.protocol import check_coordinator_version
+
+        try:  # a coordinator of another protocol version: VersionSkewError with the versions
+            check_coordinator_version(self._session, "cli", timeout_s=min(self.timeout_s, 2.0))
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def close(self) -> None:

@@ -9,8 +9,10 @@ what was measured on this project's machines:
 - ``scouting/delay`` is 0 on a router (otherwise opening it waits ~500 ms for scouting);
 - the connect retry period is 0.5 s (Zenoh's default backs off to ~4 s), so workers reconnect
   within about half a second after a coordinator restart;
-- the lease is Zenoh's 10 s; it is a property of the *silent* side: a frozen process (SIGSTOP)
-  is dropped by its peers about ``lease - 0.5 s`` after it stops, using the lease *it* announced.
+- the lease is 4 s (Zenoh's own default is 10 s); it is a property of the *silent* side: a
+  frozen process (SIGSTOP) or a host whose link is cut is dropped by its peers about
+  ``lease - 0.5 s`` after it goes silent, using the lease *it* announced — measured 3.5 s for
+  4 s across network namespaces (docs/operations.md), within issue 8's "default <= 5 s".
 
 TLS and authentication (issue 8) are the ``security`` field (:class:`shared.security.SecurityConfig`),
 merged into :meth:`to_json5`, so no caller changes. Never log :meth:`to_json5`'s result (it holds
@@ -61,7 +63,7 @@ class TransportConfig(BaseModel):
     connect_timeout_s: float | None = Field(
         10.0, description="give up opening if not connected after this long; None = keep trying forever"
     )
-    lease_s: float = Field(10.0, ge=0.5, le=3600, description="Zenoh transport lease this process announces")
+    lease_s: float = Field(4.0, ge=0.5, le=3600, description="Zenoh transport lease this process announces")
     keep_alive: int = Field(4, ge=1, le=100, description="keep-alive messages per lease")
     #: TLS / mutual TLS, user/password, router access control (issue 8, docs/security.md);
     #: the default is a plain LAN setup. Excluded from model_dump(): it may hold a password.

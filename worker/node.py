@@ -71,6 +71,8 @@ class WorkerConfig:
     cache_dir: Path | None = None
     drain_s: float = 10.0
     asset_timeout_s: float = 30.0
+    #: how long to retry the version hello while the coordinator starts (shared.protocol)
+    hello_wait_s: float = 5.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.slots, int) or not 1 <= self.slots <= 1024:
@@ -423,6 +425,22 @@ class WorkerNode:
         query.reply(query.key_expr, res.encode())
         query.drop()
 
+    def _check_version(self, session: Any) -> None:
+        """Version hello before anything is declared: a coordinator of another protocol version
+        refuses this worker (it logs and counts it) and this raises VersionSkewError, so the
+        worker exits without ever being dispatched to. No answer (an older coordinator, a hello
+        denied by access control): warn and serve."""
+        from shared.errors import VersionSkewError
+        from shared.protocol import check_coordinator_version
+
+        try:
+            v = check_coordinator_version(session, "worker", self.worker_id, timeout_s=1.0, wait_s=self.config.hello_wait_s)
+        except VersionSkewError as e:
+            log.error("worker %s refused: %s", self.worker_id, e)
+            raise
+        if v is None:
+            log.warning("worker %s: no coordinator answered the version hello (keys.HELLO); serving anyway", self.worker_id)
+
     def run(self, stop: threading.Event | None = None) -> None:
         """Serve jobs until stopped, then shut down cleanly (see the module docstring)."""
         cfg = self.config
@@ -435,6 +453,7 @@ class WorkerNode:
         token = queryable = None
         try:
             session = open_session(cfg.transport)
+            self._check_version(session)
             self.cache.fetch = zenoh_fetcher(session, cfg.asset_timeout_s)
             for r in self.runners:
                 r.thread.start()

@@ -34,11 +34,25 @@ def register(app: typer.Typer) -> None:
             float, typer.Option("--drain-s", min=0, help="On SIGTERM, seconds running jobs may take before they are handed back.")
         ] = 10.0,
         lease_s: Annotated[
-            float, typer.Option("--lease-s", min=0.5, help="Zenoh lease: a frozen worker is dropped after about this long.")
-        ] = 10.0,
+            float,
+            typer.Option(
+                "--lease-s",
+                min=0.5,
+                help="Zenoh lease: a silent worker host is dropped (its jobs re-dispatched) after about "
+                "this long minus 0.5 s (4 s: detected in ~3.5 s; docs/operations.md).",
+            ),
+        ] = 4.0,
         connect_timeout_s: Annotated[
             float, typer.Option("--connect-timeout-s", help="Give up if the coordinator is unreachable this long (<0: never).")
         ] = 30.0,
+        security: Annotated[
+            Path | None,
+            typer.Option(
+                "--security",
+                envvar="BOFARM_SECURITY",
+                help="Security config (TLS, mutual TLS, user/password; YAML/JSON, docs/security.md) or $BOFARM_SECURITY.",
+            ),
+        ] = None,
     ) -> None:
         """Run a worker: evaluate the coordinator's jobs on SLOTS processes until SIGTERM.
 
@@ -51,8 +65,13 @@ def register(app: typer.Typer) -> None:
         from shared.transport import TransportConfig
         from worker.node import WorkerConfig, WorkerNode, install_signal_handlers
 
+        kw: dict[str, object] = {}
+        if security is not None:
+            from shared.security import SecurityConfig
+
+            kw["security"] = SecurityConfig.from_file(security)
         transport = TransportConfig.client(
-            connect, lease_s=lease_s, connect_timeout_s=None if connect_timeout_s < 0 else connect_timeout_s
+            connect, lease_s=lease_s, connect_timeout_s=None if connect_timeout_s < 0 else connect_timeout_s, **kw
         )
         node = WorkerNode(
             WorkerConfig(
@@ -70,7 +89,8 @@ def register(app: typer.Typer) -> None:
             if node.ready.wait():
                 print(
                     f"worker {node.worker_id}: {slots} slot(s), evaluator {evaluator}, connected to "
-                    f"{', '.join(connect)} (SIGTERM/Ctrl-C to stop)",
+                    f"{', '.join(connect)}{' (' + kw['security'].describe() + ')' if 'security' in kw else ''} "
+                    "(SIGTERM/Ctrl-C to stop)",
                     file=sys.stderr,
                     flush=True,
                 )

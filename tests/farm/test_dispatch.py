@@ -246,7 +246,9 @@ def test_sigkill_worker_mid_evaluation_is_redone_elsewhere(farm: Farm) -> None:
 def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) -> None:
     """SIGSTOP a worker mid-evaluation: the attempt's lease expires, the job is redone on the
     other worker; after SIGCONT the frozen worker's reply arrives and is rejected, never applied."""
-    farm.start_worker("w0", 2, "trivial:0.6")
+    # a Zenoh lease (10 s) longer than the freeze: this test is about the *job's* lease; the
+    # Zenoh lease (default 4 s) dropping a frozen worker is test_dispatch_recovery's subject
+    farm.start_worker("w0", 2, "trivial:0.6", "--lease-s", "10")
     farm.wait_joined("w0")
     job = make_job(0, time_limit_s=1.0, timeout_s=1.5)
     farm.dispatcher.submit(job)
