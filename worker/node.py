@@ -72,7 +72,7 @@ class WorkerConfig:
     drain_s: float = 10.0
     asset_timeout_s: float = 30.0
     #: how long to retry the version hello while the coordinator starts (shared.protocol)
-    hello_wait_s: float = 5.0
+    hello_wait_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.slots, int) or not 1 <= self.slots <= 1024:
