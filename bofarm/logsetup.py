@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import time
 
@@ -37,3 +38,22 @@ def setup_logging(verbose: int = 0, log_json: bool = False) -> None:
         root.removeHandler(h)
     root.addHandler(handler)
     root.setLevel(level)
+    init_zenoh_log()
+
+
+def init_zenoh_log() -> bool:
+    """Turn on Zenoh's own (Rust) log when ``RUST_LOG`` is set (e.g. ``RUST_LOG=zenoh=info``).
+
+    It goes straight to **stdout** in Zenoh's format (not through :mod:`logging`; measured with
+    zenoh-python 1.10), so set it on services (journald keeps both streams), not on a CLI call
+    whose ``--json`` output a script reads. That is where a refused TLS handshake, a wrong
+    password or an access-control denial shows on the coordinator.
+    Without ``RUST_LOG`` nothing is done (and zenoh is not even imported). Returns whether it
+    was turned on.
+    """
+    if not os.environ.get("RUST_LOG"):
+        return False
+    import zenoh
+
+    zenoh.try_init_log_from_env()  # a no-op if a logger is already installed
+    return True
