@@ -12,6 +12,7 @@ While w1 is evaluating, its link is cut silently (``ip link set ... down`` on th
 the coordinator loses w1 after its lease and re-dispatches the job to w2; the link is restored
 and w1 rejoins and serves again; the campaign completes, and after the coordinator has stopped
 the DuckDB file holds exactly runs x budget evaluations, one per (run, iteration), all OK.
+Finally the coordinator is restarted on the same file and both workers rejoin it by themselves.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from shared.security import create_certificates
 from tests.netns.netlab import NetLab, Proc
 
 ROOT = Path(__file__).resolve().parents[2]
-LEASE_S = 3.0
+LEASE_S = float(os.environ.get("BOFARM_NETNS_LEASE_S", "3"))  # the workers' --lease-s
 EVAL_S = 1.5
 RUNS, N_INIT, N_INFILL, N_FINAL = 2, 3, 1, 1
 EXPECTED = RUNS * (N_INIT + N_INFILL + N_FINAL)
@@ -159,8 +160,6 @@ def test_campaign_over_tls_survives_a_cut_worker_host(netlab: NetLab, tmp_path: 
 
     c.stop(timeout=20)
     assert c.popen.returncode == 0, diag()
-    for p in workers.values():
-        p.stop(timeout=20)
 
     import duckdb
 
@@ -174,13 +173,34 @@ def test_campaign_over_tls_survives_a_cut_worker_host(netlab: NetLab, tmp_path: 
         n_runs = con.execute("SELECT count(*) FROM runs WHERE campaign_id = ?", [cid]).fetchone()[0]
     finally:
         con.close()
+    # restart the coordinator on the same file: both workers (which kept retrying) rejoin
+    c2 = netlab.spawn(coord, _farm("--log-json", "-v", "coordinator", "--db", str(db), "--listen", ep,
+                                   "--security", str(coord_sec)), name="coordinator-2", env=env, cwd=ROOT)
+    t_serving = None
+    end = time.monotonic() + 60
+    while t_serving is None and time.monotonic() < end and c2.popen.poll() is None:
+        if any("coordinator on" in line for line in list(c2.stderr)):
+            t_serving = time.monotonic()
+        time.sleep(0.02)
+    assert t_serving is not None, c2.diagnostics()
+    for w in ("w1", "w2"):
+        assert _wait_log(c2, rf"worker {w} joined", 10), c2.diagnostics()
+    restart_rejoin_s = time.monotonic() - t_serving  # <= 0 when they rejoined during its start-up
+    c2.stop(timeout=20)
+    assert c2.popen.returncode == 0, c2.diagnostics()
+    for p in workers.values():
+        p.stop(timeout=20)
+        assert p.popen.returncode == 0, p.diagnostics()
+
     s1, s2 = _starts(marks["w1"]), _starts(marks["w2"])
     print(f"\n[netns campaign] lease {LEASE_S:g} s: silent w1 lost after <= {detect_s:.2f} s, rejoined "
           f"<= {rejoin_s:.2f} s after its link came back; {n} evaluations in the memory by {by_worker}; "
-          f"starts w1 {len(s1)}, w2 {len(s2)}")
+          f"starts w1 {len(s1)}, w2 {len(s2)}; after a coordinator restart both workers rejoined "
+          f"{restart_rejoin_s:+.2f} s after it announced it was serving")
     assert (n, distinct, ok, n_runs) == (EXPECTED, EXPECTED, EXPECTED, RUNS), (n, distinct, ok, n_runs)
     # the job cut on w1 was started again on w2 (a later attempt) and that is the stored one
     assert [s for s in s2 if s[0] == cut_job and s[1] >= 2], (cut_job, s1, s2)
     # after rejoining, w1 served again (unless the campaign had no job left for it)
     assert [s for s in s1 if s[2] > t_up] or len(s1) + len(s2) - 1 == EXPECTED, (s1, s2)
     assert detect_s <= LEASE_S + 1.5
+    assert restart_rejoin_s <= 1.5
