@@ -22,12 +22,16 @@ log = logging.getLogger(__name__)
 
 
 class HelloServer:
-    """Declares the hello queryable on ``session``; :meth:`close` undeclares it."""
+    """Declares the hello queryable and the coordinator's liveliness token
+    (``keys.COORDINATOR_LIVELINESS``: lets a CLI whose request got no reply tell "access denied"
+    from "coordinator down", ``shared.security.explain_no_reply``) on ``session``; :meth:`close`
+    undeclares both."""
 
     def __init__(self, session: Any) -> None:
         self.refused: Counter[str] = Counter()  # role -> refused hellos
         self._lock = threading.Lock()
         self._queryable = session.declare_queryable(keys.HELLO, self._on_query)
+        self._token = session.liveliness().declare_token(keys.COORDINATOR_LIVELINESS)
 
     def reply_payload(self) -> bytes:
         return json.dumps({"hello": "bofarm", "protocol": protocol.PROTOCOL_VERSION, "role": "coordinator", "id": None}).encode()
@@ -59,7 +63,8 @@ class HelloServer:
                 pass
 
     def close(self) -> None:
-        try:
-            self._queryable.undeclare()
-        except Exception:  # noqa: BLE001,S110 - closing anyway
-            pass
+        for ent in (self._token, self._queryable):
+            try:
+                ent.undeclare()
+            except Exception:  # noqa: BLE001,S110 - closing anyway
+                pass

@@ -97,6 +97,11 @@ def parse_worker_liveliness(key: str) -> tuple[str, int]:
     return check_id(parts[4]), slots
 
 
+#: Liveliness token the coordinator declares while it serves (``coordinator.hello``): every farm
+#: identity may see it, so a request without reply can be told "denied" from "down".
+COORDINATOR_LIVELINESS = f"{PREFIX}/liveliness/coordinator"
+
+
 # --- assets ---------------------------------------------------------------------------------
 ASSETS = f"{PREFIX}/asset/*"
 

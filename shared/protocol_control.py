@@ -238,6 +238,7 @@ class ControlClient:
         self.connect_timeout_s = connect_timeout_s
         self.security = security  # shared.security.SecurityConfig or None (plain)
         self._session: Any = None
+        self._hello: int | None = None  # the coordinator's version, if it answered the hello
 
     def transport(self) -> Any:
         """The client's :class:`shared.transport.TransportConfig`."""
@@ -268,7 +269,7 @@ class ControlClient:
         from shared.protocol import check_coordinator_version
 
         try:  # a coordinator of another protocol version: VersionSkewError with the versions
-            check_coordinator_version(self._session, "cli", timeout_s=min(self.timeout_s, 2.0))
+            self._hello = check_coordinator_version(self._session, "cli", timeout_s=min(self.timeout_s, 2.0))
         except BaseException:
             self.close()
             raise
@@ -302,4 +303,36 @@ class ControlClient:
             if isinstance(out, ErrorReply):
                 raise ProtocolError(f"the coordinator refused the request: {out.error}")
             return out
-        raise self._no_answer(f"no reply to {kind!r} within {self.timeout_s:g} s")
+        raise self._explain_no_reply(keys.control(kind))
+
+    def _identity(self) -> str | None:
+        """This client's identity as access control sees it (certificate CN or user), if any."""
+        sec = self.security
+        if sec is None:
+            return None
+        if sec.auth is not None and sec.auth.user:
+            return sec.auth.user
+        if sec.tls is not None and sec.tls.cert is not None:
+            from shared.security import inspect_certificate
+
+            try:
+                return inspect_certificate(sec.tls.cert).subject_cn
+            except Exception:  # noqa: BLE001 - only for the message
+                return str(sec.tls.cert)
+        return None
+
+    def _explain_no_reply(self, key: str) -> TransportError:
+        """Connected, but no reply: Zenoh drops denied requests silently, so say whether the
+        coordinator is visibly up (then access control most probably denied this identity)."""
+        from shared.security import explain_no_reply, probe_coordinator
+
+        alive: bool | None = self._hello is not None
+        if not alive:
+            try:
+                alive = probe_coordinator(self._session, timeout_s=min(1.0, self.timeout_s))
+            except Exception:  # noqa: BLE001 - only for the message
+                alive = None
+        return NoReplyError(
+            f"no coordinator answered on {self.connect}: "
+            + explain_no_reply(key, self._identity(), timeout_s=self.timeout_s, coordinator_alive=alive, endpoint=self.connect)
+        )
