@@ -114,6 +114,9 @@ def test_campaign_over_tls_survives_a_cut_worker_host(netlab: NetLab, tmp_path: 
     diag = lambda: "\n".join(p.diagnostics() for p in (c, *workers.values()))  # noqa: E731
     for w in ("w1", "w2"):
         assert _wait_log(c, rf"worker {w} joined", 60), diag()
+    for p in workers.values():  # the version hello passed access control (else a warning)
+        assert _wait_log(p, r"ready: 1 slots", 10), p.diagnostics()
+        assert not [d for d in _log_lines(p) if "version hello" in d["msg"]], p.diagnostics()
 
     camp = _write(tmp_path / "camp.yaml", {
         "name": "netns", "objects": ["box_small"], "runs": RUNS, "conditions": ["none"], "attempts": 2, "seed": 5,
