@@ -81,6 +81,9 @@ class RunRecord(BaseModel):
     bounds: Bounds | None = None
     similar_object: str | None = None
     similar_distance: float | None = None
+    #: the meta-learning set-up (similar objects and distances, bounds and their provenance,
+    #: seed points); ``coordinator.meta.conditions.MetaSetup.to_json()``, None for plain runs
+    setup: dict[str, Any] | None = None
     bo_state: dict[str, Any] | None = None
     created_at: datetime = Field(default_factory=utcnow)
     updated_at: datetime = Field(default_factory=utcnow)

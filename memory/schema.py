@@ -188,9 +188,15 @@ _V2 = (
         GROUP BY ALL""",
 )
 
+_V3 = (
+    # the meta-learning set-up of a run (coordinator.meta.conditions.MetaSetup.to_json)
+    "ALTER TABLE runs ADD COLUMN setup JSON",
+)
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial layout: campaigns, runs, episodic", _V1),
     Migration(2, "attempt outcomes, sim settings, semantic + procedural memory, views", _V2),
+    Migration(3, "runs.setup: the meta-learning set-up of a run (similar objects, bounds, seed points)", _V3),
 )
 
 CURRENT_VERSION: int = MIGRATIONS[-1].version

@@ -329,17 +329,18 @@ class MemoryStore:
         with self._tx(f"storing run {rec.run_id!r}"):
             self._conn.execute(
                 """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
-                                     similar_object, similar_distance, bo_state, created_at, updated_at)
-                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                                     similar_object, similar_distance, setup, bo_state, created_at,
+                                     updated_at)
+                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (run_id) DO UPDATE SET campaign_id = excluded.campaign_id,
                      object_name = excluded.object_name, condition = excluded.condition,
                      seed = excluded.seed, status = excluded.status, bounds = excluded.bounds,
                      similar_object = excluded.similar_object,
-                     similar_distance = excluded.similar_distance, bo_state = excluded.bo_state,
-                     updated_at = excluded.updated_at""",
+                     similar_distance = excluded.similar_distance, setup = excluded.setup,
+                     bo_state = excluded.bo_state, updated_at = excluded.updated_at""",
                 [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
                  _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
-                 _json(rec.bo_state), rec.created_at, rec.updated_at],
+                 _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at],
             )
 
     def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None) -> None:
@@ -379,6 +380,7 @@ class MemoryStore:
             condition=r["condition"], seed=r["seed"], status=r["status"],
             bounds=_bounds_load(r["bounds"]), similar_object=r["similar_object"],
             similar_distance=r["similar_distance"],
+            setup=json.loads(r["setup"]) if r.get("setup") else None,
             bo_state=json.loads(r["bo_state"]) if r["bo_state"] else None,
             created_at=r["created_at"] or r["updated_at"], updated_at=r["updated_at"],
         )
