@@ -5,7 +5,13 @@ A campaign optimises target objects under one or more conditions, ``runs`` times
 - ``none``: plain BO in the default bounds;
 - ``bounds``: BO in the reduced bounds of the most similar known object (Petit et al. 2020);
 - ``seed``: BO in the default bounds whose initial design is seeded with the best parameters of
-  the most similar known object (transfer learning, Petit 2018).
+  the most similar known object (transfer learning, Petit 2018);
+- ``bounds+seed``: both: the reduced bounds, and the similar object's best parameters that lie
+  inside them in the initial design;
+- ``box``: BO in the bounding box of the best points of the ``meta.k`` most similar known
+  objects (Perrone et al. 2019);
+- ``extend``: the reduced bounds with bound extension (a side the best points pile against is
+  widened, never past the default bounds, which are the simulator's hard limits).
 
 The "most similar known object" is found by the similarity module among the objects that have
 completed runs in the memory, unless the campaign pins it (``source: {target: known}``). Known
@@ -40,10 +46,34 @@ class Condition(str, Enum):
     NONE = "none"
     BOUNDS = "bounds"
     SEED = "seed"
+    BOUNDS_SEED = "bounds+seed"
+    BOX = "box"
+    EXTEND = "extend"
 
     @property
     def needs_source(self) -> bool:
+        """The condition uses a similar known object from the memory."""
         return self is not Condition.NONE
+
+    @property
+    def reduces_bounds(self) -> bool:
+        """The run searches in the similar object's reduced bounds (paper or extension)."""
+        return self in (Condition.BOUNDS, Condition.BOUNDS_SEED, Condition.EXTEND)
+
+    @property
+    def seeds_design(self) -> bool:
+        """The similar object's best parameters go into the initial design."""
+        return self in (Condition.SEED, Condition.BOUNDS_SEED)
+
+
+class MetaSettings(BaseModel):
+    """Knobs of the meta-learning conditions (``meta:`` in a campaign file)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    k: int = Field(3, ge=1, le=100, description="box: how many most similar known objects the box spans")
+    box_margin: float = Field(0.0, ge=0, le=0.5, description="box: margin added on each side, x the default width")
+    n_seed: int | None = Field(None, ge=1, le=1000, description="seed: seed points (default n_init // 2, at least 1)")
 
 
 class Budget(BaseModel):
@@ -83,6 +113,7 @@ class Campaign(BaseModel):
     priority: int = Field(0, ge=-1000, le=1000, description="higher runs first")
     batch_size: int = Field(1, ge=1, le=64, description="infill points asked at once per run (q)")
     bo: dict[str, Any] = Field(default_factory=dict, description="BOConfig overrides (coordinator.bo.BOConfig)")
+    meta: MetaSettings = MetaSettings()
 
     @field_validator("objects", "known")
     @classmethod
@@ -116,6 +147,10 @@ class Campaign(BaseModel):
         if "attempts" in self.sim.model_fields_set and self.sim.attempts != self.attempts:
             raise ValueError(
                 f"sim.attempts ({self.sim.attempts}) conflicts with attempts ({self.attempts}): set only `attempts`"
+            )
+        if self.meta.n_seed is not None and self.meta.n_seed > self.budget.n_init:
+            raise ValueError(
+                f"meta.n_seed ({self.meta.n_seed}) is larger than the initial design (budget.n_init = {self.budget.n_init})"
             )
         if self.sources_first and not self.known:
             raise ValueError("sources_first: true needs a `known` list of objects to optimise first")
@@ -152,6 +187,12 @@ class RunSpec(BaseModel):
     campaign_seed: int
     priority: int
     bo: dict[str, Any] = Field(default_factory=dict)
+    meta: MetaSettings = MetaSettings()
+
+    @property
+    def n_seed(self) -> int:
+        """How many seed points a ``seed``/``bounds+seed`` run asks for."""
+        return self.meta.n_seed if self.meta.n_seed is not None else max(1, self.budget.n_init // 2)
 
     @property
     def bo_seed(self) -> int:
@@ -188,6 +229,7 @@ def expand_runs(campaign: Campaign, campaign_id: str) -> list[RunSpec]:
         campaign_seed=campaign.seed,
         priority=campaign.priority,
         bo=dict(campaign.bo),
+        meta=campaign.meta,
     )
 
     def add(obj: str, role: Literal["known", "target"], cond: Condition, source: str | None, wait: bool) -> None:

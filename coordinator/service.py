@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, Protocol
 
-from coordinator.campaign import Campaign, Condition, RunSpec, check_bo, expand_runs, parse_campaign
+from coordinator.campaign import Campaign, RunSpec, check_bo, expand_runs, parse_campaign
 from coordinator.runmachine import (
     Ask,
     AskFailed,
@@ -110,7 +110,10 @@ class DispatcherLike(Protocol):
 
 
 class MetaLearner(Protocol):
-    """Meta-learning the set-up of a ``bounds``/``seed`` run needs (runs on the proposal executor)."""
+    """Meta-learning the set-up of a run needs (runs on the set-up executor). Optional methods,
+    used when present (:class:`MemoryMetaLearner` has them): ``nearest(target, candidates, k)``,
+    ``source_bounds(source, method) -> BoundsChoice``, ``bounding_box(sources, margin)``,
+    ``update_object(name)``; see :mod:`coordinator.meta.conditions`."""
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]: ...
     def reduced_bounds(self, source: str, seed: int) -> Bounds: ...
@@ -214,6 +217,10 @@ class MemoryMetaLearner:
         return stored()  # as stored, so a later (resumed) choice computes the very same distances
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]:
+        return self.nearest(target, candidates, 1)[0]
+
+    def nearest(self, target: str, candidates: list[str], k: int) -> list[tuple[str, float | None]]:
+        """The ``k`` candidates nearest to ``target`` by shape feature, nearest first."""
         from coordinator.meta.similarity import SimilarityModel
 
         with self._lock:
@@ -222,18 +229,69 @@ class MemoryMetaLearner:
             model = self._model
             q = self._feature(model, target)
             known = {c: self._feature(model, c) for c in candidates}
-        name, dist = model.nearest(q, known, k=1)[0]
-        return str(name), float(dist)
+        return [(str(name), float(dist)) for name, dist in model.nearest(q, known, k=k)]
 
     def reduced_bounds(self, source: str, seed: int) -> Bounds:
-        from coordinator.meta.bounds import reduce_bounds_for_object
+        """The paper's reduced bounds of ``source`` (``seed`` is ignored: the reducer's seed
+        derives from the source runs, see :func:`coordinator.meta.conditions.reduction_seed`)."""
+        return dict(self.source_bounds(source, "paper").bounds)
 
-        runs = [r.run_id for r in self.store.list_runs(object_name=source) if r.status == "done" and r.bounds is None]
+    def source_bounds(self, source: str, method: str = "paper") -> Any:
+        """Reduced bounds of ``source`` (``method`` ``paper`` or ``extension``) as a
+        :class:`~coordinator.meta.conditions.BoundsChoice`: the stored ``reduced_bounds`` row
+        when it was computed from the very runs that would be used now (procedural memory,
+        written when the object's runs completed), else computed, stored with provenance and
+        returned."""
+        from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object
+        from coordinator.meta.conditions import BoundsChoice, choose_source_runs, reduction_seed
+
+        runs = choose_source_runs(self.store.list_runs(object_name=source), prefer_default=method == "paper")
         if not runs:
-            raise MetaLearningError(f"known object {source!r} has no finished run in the default bounds to reduce from")
-        red = reduce_bounds_for_object(self.store, source, rng=seed, runs=runs)
-        self.store.put_reduced_bounds(red.to_record(source))
-        return dict(red.space.bounds())
+            raise MetaLearningError(f"known object {source!r} has no finished run to reduce bounds from")
+        stored = self.store.latest_reduced_bounds(source, method)
+        if stored is not None and sorted(stored.source_runs) == runs:
+            return BoundsChoice(
+                bounds=dict(stored.bounds), method=stored.method, bounds_id=stored.bounds_id,
+                source_runs=tuple(stored.source_runs), n_total=stored.n_total, n_best=stored.n_best, reused=True,
+            )
+        ext = BoundExtension(hard_limits=DEFAULT_SPACE) if method == "extension" else None
+        red = reduce_bounds_for_object(self.store, source, rng=reduction_seed(runs), runs=runs, extension=ext)
+        bid = self.store.put_reduced_bounds(red.to_record(source))
+        return BoundsChoice(
+            bounds=dict(red.space.bounds()), method=red.method, bounds_id=bid, source_runs=tuple(red.source_runs),
+            n_total=red.n_total, n_best=red.n_best, reused=False,
+            provenance={"extended": [p.name for p in red.params if any(p.extended)]} if ext else {},
+        )
+
+    def bounding_box(self, sources: list[str], margin: float = 0.0) -> Any:
+        """The bounding box (inside the default bounds) of the best search point of every
+        finished run of ``sources`` (Perrone et al. 2019)."""
+        from coordinator.meta.bounds import bounding_box_for_objects
+        from coordinator.meta.conditions import BoundsChoice
+
+        box = bounding_box_for_objects(self.store, sources, DEFAULT_SPACE, margin=margin)
+        runs = sorted({it.run_id for name in sources for it in self.store.search_iterations(name)})
+        return BoundsChoice(
+            bounds=dict(box.space.bounds()), method="bbox", source_runs=tuple(runs), n_total=box.n_points,
+            n_best=box.n_points, provenance={"source_objects": list(box.source_objects), "margin": box.margin,
+                                             "slack_quantile": box.slack_quantile, "min_width": box.min_width},
+        )
+
+    def update_object(self, name: str) -> Any:
+        """Developmental memory: after ``name``'s runs completed, recompute its reduced bounds
+        (paper) from its finished runs and store them with provenance, unless the stored ones
+        already come from those runs. Returns the :class:`BoundsChoice`, or None when the object
+        has too little data (logged)."""
+        from shared.errors import InsufficientDataError
+
+        try:
+            choice = self.source_bounds(name, "paper")
+        except (InsufficientDataError, MetaLearningError) as e:
+            log.info("procedural memory of %s not updated: %s", name, e)
+            return None
+        log.info("procedural memory of %s: reduced bounds #%s (%s)", name, choice.bounds_id,
+                 "unchanged" if choice.reused else "recomputed")
+        return choice
 
     def seed_points(self, source: str, k: int) -> list[dict[str, float]]:
         results = sorted(self.store.run_results(source), key=lambda r: (-r.final_mean, r.run_id))
@@ -251,6 +309,7 @@ class _SetupResult:
     distance: float | None = None
     bounds: Bounds | None = None
     error: str | None = None
+    setup: Any = None  # coordinator.meta.conditions.MetaSetup
 
 
 @dataclass(frozen=True)
@@ -500,39 +559,38 @@ class Coordinator:
             self.inbox.put(_AskResult(cmd.run_id, cmd.n, None, f"{type(e).__name__}: {e}"))
 
     def _do_setup(self, spec: RunSpec) -> None:
-        """On the proposal executor: similar object, reduced bounds / seed points, the BO engine."""
+        """On the set-up executor: similar object(s), bounds, seed points
+        (:func:`coordinator.meta.conditions.plan_setup`), then the BO engine."""
+        from coordinator.meta.conditions import plan_setup
+
         try:
-            space, seed_points, source, distance, bounds = DEFAULT_SPACE, None, None, None, None
-            if spec.condition.needs_source:
-                source = spec.source
-                if source is None:
-                    done = sorted({r.object_name for r in self.store.run_results()} - {spec.object_name})
-                    if not done:
-                        raise MetaLearningError(
-                            f"condition {spec.condition.value!r} of {spec.object_name!r} needs a known object "
-                            "with finished runs, and the memory has none: list known objects under `known` with "
-                            "`sources_first: true`, or pin one with `source: {target: known}`"
-                        )
-                    source, distance = self.meta.most_similar(spec.object_name, done)
-                if spec.condition is Condition.BOUNDS:
-                    bounds = self.meta.reduced_bounds(source, spec.campaign_seed)
-                    space = DEFAULT_SPACE.with_bounds(bounds)
-                else:
-                    k = max(1, spec.budget.n_init // 2)
-                    seed_points = self.meta.seed_points(source, k)
-            bo = self.bo_factory(spec, space, seed_points)
-            self.inbox.put(_SetupResult(spec.run_id, bo, source, distance, bounds))
+            candidates = sorted({r.object_name for r in self.store.run_results()}) if spec.condition.needs_source else []
+            setup = plan_setup(spec, candidates, self.meta)
+            bo = self.bo_factory(spec, setup.space(DEFAULT_SPACE), list(setup.seed_points) or None)
+            self.inbox.put(_SetupResult(spec.run_id, bo, setup.source, setup.distance, setup.bounds, setup=setup))
         except Exception as e:  # noqa: BLE001 - a failed set-up aborts that run only
             if not isinstance(e, BofarmError):
                 log.exception("set-up of run %s failed", spec.run_id)
             self.inbox.put(_SetupResult(spec.run_id, None, error=f"set-up failed: {e}"))
+
+    def _update_memory(self, object_name: str) -> None:
+        """On the set-up executor (before any set-up queued after it): the developmental memory
+        update of an object whose runs completed (``MetaLearner.update_object`` when present)."""
+        update = getattr(self.meta, "update_object", None)
+        if update is None:
+            return
+        try:
+            update(object_name)
+        except Exception as e:  # noqa: BLE001 - a failed update must not stop the loop
+            log.exception("procedural memory update of %s failed", object_name)
+            self._note_error(f"procedural memory update of {object_name} failed: {e}")
 
     def _on_setup(self, res: _SetupResult) -> None:
         if res.bo is None:
             self._feed(res.run_id, SetupFailed(res.error or "set-up failed"))
             return
         self._setup_info[res.run_id] = res
-        msg = f"similar object: {res.source}" if res.source else None
+        msg = res.setup.message() if res.setup is not None else (f"similar object: {res.source}" if res.source else None)
         self._feed(res.run_id, SetupDone(res.bo, source=res.source, message=msg))
 
     def _started(self, m: RunMachine, cmd: Started) -> None:
@@ -550,6 +608,7 @@ class Coordinator:
                 bounds=info.bounds if info else None,
                 similar_object=cmd.source,
                 similar_distance=info.distance if info else None,
+                setup=info.setup.to_json() if info is not None and info.setup is not None and info.setup.source else None,
                 bo_state=cmd.state,
             )
         )
@@ -625,6 +684,11 @@ class Coordinator:
         if cs is None:
             return
         runs = [self.machines[r] for r in cs.runs]
+        same = [r for r in runs if r.spec.object_name == m.spec.object_name]
+        if all(r.state.is_finished() for r in same) and any(r.state is RunState.DONE for r in same):
+            # developmental memory: queued on the set-up executor before the set-ups that the
+            # SourcesDone below starts, so those see the object's updated procedural memory
+            self._setup_executor.submit(self._update_memory, m.spec.object_name)
         if m.spec.role == "known" and all(r.state.is_finished() for r in runs if r.spec.role == "known"):
             for r in runs:
                 if r.state is RunState.WAITING:
