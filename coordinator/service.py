@@ -31,7 +31,8 @@ import secrets
 import threading
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import wait as futures_wait
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, Protocol
@@ -385,6 +386,7 @@ class Coordinator:
         self.scheduler = Scheduler()
         self._jobs: dict[str, str] = {}  # job_id -> run_id
         self._setup_info: dict[str, _SetupResult] = {}
+        self._updates: list[Future[None]] = []  # developmental memory updates in progress
         self._asking_points = 0
         self._executor = ThreadPoolExecutor(max_workers=config.proposal_threads, thread_name_prefix="bofarm-propose")
         # set-ups may load PointNet and compute features (seconds): their own thread, so that
@@ -398,6 +400,9 @@ class Coordinator:
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
         self._stopped.set()
+        # let the developmental memory updates finish (a lost one is recomputed on demand by the
+        # next set-up that needs it, but the memory should not depend on that)
+        futures_wait(list(self._updates), timeout=60)
         self._executor.shutdown(wait=True, cancel_futures=True)
         self._setup_executor.shutdown(wait=True, cancel_futures=True)
         self._query_executor.shutdown(wait=True, cancel_futures=True)
@@ -688,7 +693,8 @@ class Coordinator:
         if all(r.state.is_finished() for r in same) and any(r.state is RunState.DONE for r in same):
             # developmental memory: queued on the set-up executor before the set-ups that the
             # SourcesDone below starts, so those see the object's updated procedural memory
-            self._setup_executor.submit(self._update_memory, m.spec.object_name)
+            self._updates.append(self._setup_executor.submit(self._update_memory, m.spec.object_name))
+            self._updates = [f for f in self._updates if not f.done()]
         if m.spec.role == "known" and all(r.state.is_finished() for r in runs if r.spec.role == "known"):
             for r in runs:
                 if r.state is RunState.WAITING:
@@ -1012,8 +1018,10 @@ class Coordinator:
         return out
 
     def is_idle(self) -> bool:
-        """Every campaign finished (the demo and tests wait for this)."""
-        return all(cs.state in ("done", "cancelled") for cs in self.campaigns.values())
+        """Every campaign finished and the memory updated (the demo and tests wait for this)."""
+        return all(cs.state in ("done", "cancelled") for cs in self.campaigns.values()) and all(
+            f.done() for f in list(self._updates)
+        )
 
 
 def remember_objects(store: MemoryStore, resolver: ObjectResolver, names: Iterable[str]) -> None:
