@@ -1,0 +1,74 @@
+"""A small real meta-learning campaign through LocalFarm: the coordinator service (Zenoh router,
+Dispatcher, DuckDB memory, BORun, PointNet similarity, bounds reducer, bounding box) and two real
+`farm worker` processes with the trivial evaluator, read back over the control protocol."""
+
+from __future__ import annotations
+
+import json
+import time
+
+from coordinator.demo import LocalFarm
+from shared.protocol_control import ControlClient, QueryRequest, StatusRequest, SubmitRequest
+
+CAMPAIGN = """
+name: meta farm
+known: [elbow_small, ball]
+objects: [elbow_large]
+known_runs: 2
+runs: 1
+conditions: [none, bounds+seed, box]
+sources_first: true
+meta: {k: 2}
+budget: {n_init: 6, n_infill: 2, n_final: 1}
+attempts: 1
+sim: {time_limit_s: 20}
+seed: 13
+"""
+
+
+def query(c, sql):
+    rep = c.request(QueryRequest(sql=sql, limit=1000))
+    assert rep.ok, rep.error
+    return [dict(zip(rep.columns, row)) for row in rep.rows]
+
+
+def test_meta_campaign_on_a_local_farm():
+    with LocalFarm(workers=2, evaluator="trivial") as farm:
+        farm.wait_for_workers(timeout_s=90)
+        with ControlClient(farm.endpoint) as c:
+            rep = c.request(SubmitRequest(text=CAMPAIGN))
+            assert rep.ok, rep.error
+            cid = rep.campaign_id
+            t0 = time.monotonic()
+            while True:
+                st = c.request(StatusRequest(campaign_id=cid)).campaigns[0]
+                if st.state in ("done", "cancelled"):
+                    break
+                assert time.monotonic() - t0 < 180, st
+                time.sleep(0.3)
+            assert st.state == "done" and st.n_done == 7
+            runs = {r["condition"] + ":" + r["object_name"]: r for r in query(
+                c, f"SELECT run_id, object_name, condition, status, similar_object, similar_distance, bounds, setup, "
+                   f"updated_at FROM runs WHERE campaign_id = '{cid}'")}
+            assert all(r["status"] == "done" for r in runs.values())
+            bs, box = runs["bounds+seed:elbow_large"], runs["box:elbow_large"]
+            for r in (bs, box):
+                setup = json.loads(r["setup"]) if isinstance(r["setup"], str) else r["setup"]
+                r["setup"] = setup
+                assert setup["candidates"] == ["ball", "elbow_small"] and not setup["pinned"]
+                assert r["similar_object"] == setup["source"] == "elbow_small"
+                assert abs(r["similar_distance"] - setup["distance"]) < 1e-9
+            # bounds+seed: the bounds stored when elbow_small's runs completed, reused
+            rb = query(c, "SELECT bounds_id, source_runs FROM reduced_bounds WHERE object_name = 'elbow_small' AND method = 'paper'")
+            assert len(rb) == 1 and bs["setup"]["bounds_id"] == rb[0]["bounds_id"] and bs["setup"]["bounds_reused"]
+            assert sorted(rb[0]["source_runs"]) == sorted(r["run_id"] for k, r in runs.items() if k.endswith(":elbow_small"))
+            assert len(bs["setup"]["seed_points"]) + len(bs["setup"]["seed_points_outside"]) == 2
+            assert [x["object"] for x in box["setup"]["similar"]] == ["elbow_small", "ball"]
+            # the targets' evaluations all came after the known runs were done
+            known_done = max(r["updated_at"] for k, r in runs.items() if not k.endswith(":elbow_large"))
+            first_target = query(c, f"SELECT min(created_at) AS t FROM episodic WHERE campaign_id = '{cid}' "
+                                    "AND object_name = 'elbow_large'")[0]["t"]
+            assert str(first_target) >= str(known_done)
+            # run_results: one optimum per run
+            n = query(c, f"SELECT count(*) AS n FROM run_results WHERE campaign_id = '{cid}'")[0]["n"]
+            assert n == 7
