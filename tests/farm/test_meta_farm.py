@@ -47,10 +47,12 @@ def test_meta_campaign_on_a_local_farm():
                 assert time.monotonic() - t0 < 180, st
                 time.sleep(0.3)
             assert st.state == "done" and st.n_done == 7
-            runs = {r["condition"] + ":" + r["object_name"]: r for r in query(
+            rows = query(
                 c, f"SELECT run_id, object_name, condition, status, similar_object, similar_distance, bounds, setup, "
-                   f"updated_at FROM runs WHERE campaign_id = '{cid}'")}
-            assert all(r["status"] == "done" for r in runs.values())
+                   f"updated_at FROM runs WHERE campaign_id = '{cid}' ORDER BY run_id")
+            assert len(rows) == 7 and all(r["status"] == "done" for r in rows)
+            runs = {r["condition"] + ":" + r["object_name"]: r for r in rows if r["object_name"] == "elbow_large"}
+            elbow_small = sorted(r["run_id"] for r in rows if r["object_name"] == "elbow_small")
             bs, box = runs["bounds+seed:elbow_large"], runs["box:elbow_large"]
             for r in (bs, box):
                 setup = json.loads(r["setup"]) if isinstance(r["setup"], str) else r["setup"]
@@ -61,14 +63,13 @@ def test_meta_campaign_on_a_local_farm():
             # bounds+seed: the bounds stored when elbow_small's runs completed, reused
             rb = query(c, "SELECT bounds_id, source_runs FROM reduced_bounds WHERE object_name = 'elbow_small' AND method = 'paper'")
             assert len(rb) == 1 and bs["setup"]["bounds_id"] == rb[0]["bounds_id"] and bs["setup"]["bounds_reused"]
-            assert sorted(rb[0]["source_runs"]) == sorted(r["run_id"] for k, r in runs.items() if k.endswith(":elbow_small"))
+            assert sorted(rb[0]["source_runs"]) == elbow_small
             assert len(bs["setup"]["seed_points"]) + len(bs["setup"]["seed_points_outside"]) == 2
             assert [x["object"] for x in box["setup"]["similar"]] == ["elbow_small", "ball"]
             # the targets' evaluations all came after the known runs were done
-            known_done = max(r["updated_at"] for k, r in runs.items() if not k.endswith(":elbow_large"))
-            first_target = query(c, f"SELECT min(created_at) AS t FROM episodic WHERE campaign_id = '{cid}' "
-                                    "AND object_name = 'elbow_large'")[0]["t"]
-            assert str(first_target) >= str(known_done)
+            ok = query(c, f"SELECT (SELECT min(created_at) FROM episodic WHERE campaign_id = '{cid}' AND object_name = 'elbow_large')"
+                          f" >= (SELECT max(updated_at) FROM runs WHERE campaign_id = '{cid}' AND object_name <> 'elbow_large') AS ok")
+            assert ok[0]["ok"] is True
             # run_results: one optimum per run
             n = query(c, f"SELECT count(*) AS n FROM run_results WHERE campaign_id = '{cid}'")[0]["n"]
             assert n == 7
