@@ -76,6 +76,8 @@ class RunInfo:
     n_failed: int
     final_scores: tuple[float, ...]
     n_final_expected: int
+    #: the run's meta-learning set-up (``runs.setup``, coordinator.meta.conditions.MetaSetup.to_json)
+    setup: dict[str, Any] | None = None
 
     @property
     def final_mean(self) -> float | None:
@@ -196,7 +198,7 @@ def load_campaign_data(store: MemoryStore, campaign: str) -> CampaignData:
 
     run_rows = _rows(store, f"""
         SELECT r.run_id, r.object_name, r.condition, r.status, r.similar_object, r.similar_distance,
-               r.bounds,
+               r.bounds, {_setup_column(store)} AS setup,
                (SELECT count(*) FROM episodic e WHERE e.run_id = r.run_id AND e.status <> 'ok') AS n_failed
         FROM runs r WHERE r.campaign_id = {q} ORDER BY r.created_at, r.run_id""")
     finals: dict[str, list[float]] = {}
@@ -219,7 +221,8 @@ def load_campaign_data(store: MemoryStore, campaign: str) -> CampaignData:
             run_id=r["run_id"], object_name=r["object_name"], condition=r["condition"], role=role,
             status=r["status"], similar_object=r["similar_object"], similar_distance=r["similar_distance"],
             bounds=_bounds(r["bounds"]), n_scored=scored.get(r["run_id"], 0), n_failed=int(r["n_failed"]),
-            final_scores=tuple(finals.get(r["run_id"], [])), n_final_expected=int(budget["n_final"])))
+            final_scores=tuple(finals.get(r["run_id"], [])), n_final_expected=int(budget["n_final"]),
+            setup=_setup(r["setup"])))
 
     # runs the campaign file expands to but the coordinator has not stored yet (it writes a run
     # when the run starts): listed as "not started"
@@ -260,22 +263,53 @@ def expected_runs(cfg: dict[str, Any], campaign_id: str) -> list[tuple[str, str,
     return [(s.run_id, s.object_name, s.condition.value, s.role) for s in expand_runs(campaign, campaign_id)]
 
 
+def _setup_column(store: MemoryStore) -> str:
+    """``r.setup`` where the memory has that column (schema v3), else NULL."""
+    cols = store.query("SELECT column_name FROM information_schema.columns WHERE table_name = 'runs'", 100)[1]
+    return "r.setup" if any(c[0] == "setup" for c in cols) else "NULL"
+
+
+def _setup(v: Any) -> dict[str, Any] | None:
+    if v is None:
+        return None
+    return v if isinstance(v, dict) else json.loads(v)
+
+
+def _source_label(r: RunInfo) -> str:
+    """The Table II label of a run's bounds: the source object, or for a bounding box the objects
+    it spans (``box(a, b)``)."""
+    assert r.similar_object is not None  # noqa: S101 - callers filter
+    if r.condition == "box":
+        objs = [str(x["object"]) for x in (r.setup or {}).get("similar", [])] or [r.similar_object]
+        return f"box({', '.join(objs)})"
+    return r.similar_object
+
+
 def _bounds_used(store: MemoryStore, runs: list[RunInfo]) -> list[BoundsUsed]:
-    groups: list[tuple[str, Bounds, list[RunInfo]]] = []
+    """Table II rows: the runs' bounds grouped by source label and ``reduced_bounds`` row (from
+    ``runs.setup.bounds_id`` where recorded, else the latest row of the source with equal bounds)."""
+    groups: list[tuple[str, int | None, Bounds, list[RunInfo]]] = []
     for r in runs:
         if r.bounds is None or r.similar_object is None:
             continue
-        for src, b, members in groups:
-            if src == r.similar_object and _same_bounds(b, r.bounds):
+        label = _source_label(r)
+        bid = (r.setup or {}).get("bounds_id")
+        for src, gid, b, members in groups:
+            if src == label and gid == bid and _same_bounds(b, r.bounds):
                 members.append(r)
                 break
         else:
-            groups.append((r.similar_object, r.bounds, [r]))
+            groups.append((label, bid, r.bounds, [r]))
     out = []
-    for src, b, members in sorted(groups, key=lambda g: g[0]):
+    for src, bid, b, members in sorted(groups, key=lambda g: (g[0], g[1] or 0)):
         match = None
-        for row in _rows(store, f"""SELECT bounds_id, method, bounds, n_total, n_best FROM reduced_bounds
-                                    WHERE object_name = {sql_str(src)} ORDER BY created_at DESC, bounds_id DESC"""):
+        setup = members[0].setup or {}
+        if members[0].condition == "box":  # a bounding box is not a reduced_bounds row
+            match = {"bounds_id": None, "method": "bbox", "n_total": setup.get("bounds_n_total"),
+                     "n_best": setup.get("bounds_n_best")}
+        where = f"bounds_id = {int(bid)}" if bid is not None else f"object_name = {sql_str(src)}"
+        for row in [] if match else _rows(store, f"""SELECT bounds_id, method, bounds, n_total, n_best FROM reduced_bounds
+                                    WHERE {where} ORDER BY created_at DESC, bounds_id DESC"""):
             rb = _bounds(row["bounds"])
             if rb is not None and _same_bounds(rb, b, tol=1e-6):
                 match = row

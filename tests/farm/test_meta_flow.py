@@ -242,6 +242,12 @@ def test_report_reads_every_condition(flow, tmp_path):
     assert {t.condition for t in rep.tests} == set(ALL[1:])
     assert (tmp_path / "rep" / "index.html").exists()
     assert {r.condition for r in rep.results if r.object_name == "elbow_large"} == set(ALL)
+    used = {u.source: u for u in rep.data.bounds_used}
+    assert used["box(elbow_small, box_small)"].method == "bbox"
+    paper = c.store.latest_reduced_bounds("elbow_small", "paper")
+    by_id = {u.bounds_id: u for u in rep.data.bounds_used if u.source == "elbow_small"}
+    assert paper.bounds_id in by_id and by_id[paper.bounds_id].n_total == 16
+    assert "box(elbow_small, box_small)" in (tmp_path / "rep" / "bounds.md").read_text()
 
 
 def test_two_campaigns_in_sequence_on_one_file(tmp_path):
