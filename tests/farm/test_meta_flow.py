@@ -286,3 +286,17 @@ def test_two_campaigns_in_sequence_on_one_file(tmp_path):
     assert flat(own.source_bounds) == pytest.approx(flat(stored.bounds))
     c2.close()
     c2.store.close()
+
+
+def test_a_pinned_source_is_used_and_recorded_as_pinned(flow):
+    """Pinned to box_small although elbow_small is nearer: no similarity choice, no distance."""
+    c, _, _ = flow
+    disp = c.dispatcher
+    cid, _ = c.submit("name: pinned\nobjects: [elbow_large]\nconditions: [seed]\nsource: {elbow_large: box_small}\n"
+                      "meta: {n_seed: 1}\nbudget: {n_init: 3, n_infill: 0, n_final: 1}\nseed: 4\n")
+    run_until_idle(c, disp)
+    (r,) = c.store.list_runs(campaign_id=cid)
+    assert r.status == "done" and r.similar_object == "box_small" and r.similar_distance is None
+    assert r.setup["pinned"] and r.setup["candidates"] == [] and r.setup["distance"] is None
+    best = max(c.store.run_results("box_small"), key=lambda x: (x.final_mean, x.run_id))
+    assert r.setup["seed_points"] == [pytest.approx(best.best_params)]
