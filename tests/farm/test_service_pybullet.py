@@ -35,7 +35,7 @@ def test_tiny_pybullet_campaign():
         print([(e.iteration, e.score, e.outcome.wall_s, e.outcome.evaluator, len(e.outcome.attempts), e.outcome.settings_fingerprint) for e in ev])
         assert store.get_run(f"{cid}/r000").status == "done", st.campaigns[0].runs[0].message
         assert len(ev) == 4
-        assert all(e.outcome.evaluator == "pybullet" and e.outcome.status.value == "ok" for e in ev), [e.outcome for e in ev]
+        assert all(e.outcome.evaluator.startswith("pybullet/sim-v") and e.outcome.status.value == "ok" for e in ev), [e.outcome for e in ev]
         assert all(len(e.outcome.attempts) == 2 and e.outcome.settings_fingerprint for e in ev)
         (res,) = store.run_results()
         assert 0.0 <= res.final_mean <= 100.0 and len(res.final_scores) == 1

@@ -31,7 +31,7 @@ def test_pybullet_job_through_a_worker(tmp_path: Path) -> None:
         farm.events_until(n_done(1), timeout=450)
         out = of(farm.seen, JobDone)[0].outcome
         assert out.status is EvalStatus.OK and out.score is not None and 0 <= out.score <= 100
-        assert len(out.attempts) == 1 and out.evaluator == "pybullet"
+        assert len(out.attempts) == 1 and out.evaluator.startswith("pybullet/sim-v")
         assert out.settings_fingerprint == settings.fingerprint()
         assert server.served == 1
     finally:

@@ -21,7 +21,11 @@ from worker.sim.world import BinWorld, PhysicsBlowUp, TimeLimitReached
 
 log = logging.getLogger(__name__)
 
-EVALUATOR = "pybullet"
+#: Bumped whenever a change to the world, physics or pipeline shifts scores. It is stored with
+#: every result (episodic ``evaluator`` column), so results of two simulator versions are never
+#: mistaken for one another (scores of different versions must not be mixed).
+SIM_VERSION = 2
+EVALUATOR = f"pybullet/sim-v{SIM_VERSION}"
 
 
 @dataclass
