@@ -334,11 +334,21 @@ class Coordinator:
         self._query_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-query")
         self._order = 0
         self._stopped = threading.Event()
+        self._pump_thread: threading.Thread | None = None
         self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
+        """Stop and join every thread of the loop (pump, executors). Idempotent.
+
+        Every thread is joined, none left to the interpreter's exit: a daemon thread that ends
+        during interpreter finalisation and drops the last reference to the coordinator frees
+        PyTorch tensors (the PointNet model of the meta-learner) there, and the forced unwind of
+        that thread through PyTorch's C++ code aborts the process ("terminate called without an
+        active exception", exit code 134; seen at the end of `farm demo`).
+        """
         self._stopped.set()
+        self._join_pump()
         self._executor.shutdown(wait=True, cancel_futures=True)
         self._setup_executor.shutdown(wait=True, cancel_futures=True)
         self._query_executor.shutdown(wait=True, cancel_futures=True)
@@ -349,11 +359,24 @@ class Coordinator:
         self.inbox.put(_STOP)
 
     def run(self) -> None:
-        """Process the inbox until :meth:`stop`."""
-        pump = threading.Thread(target=self._pump, name="bofarm-events", daemon=True)
-        pump.start()
-        while not self._stopped.is_set():
-            self.step(self.config.poll_s)
+        """Process the inbox until :meth:`stop`; the event pump thread is joined before returning."""
+        self._pump_thread = threading.Thread(target=self._pump, name="bofarm-events", daemon=True)
+        self._pump_thread.start()
+        try:
+            while not self._stopped.is_set():
+                self.step(self.config.poll_s)
+        finally:
+            self._stopped.set()
+            self._join_pump()
+
+    def _join_pump(self) -> None:
+        t = self._pump_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=5.0)  # it polls every 0.2 s
+            if t.is_alive():
+                log.warning("the event pump thread did not stop within 5 s")
+            else:
+                self._pump_thread = None
 
     def _pump(self) -> None:
         """Forward dispatcher events to the inbox (the only thread blocked on ``Dispatcher.events``)."""
@@ -1097,7 +1120,10 @@ class CoordinatorService:
         if self.coordinator is not None:
             self.coordinator.stop()
         if self._thread is not None:
-            self._thread.join(timeout=10)
+            # the loop finishes the item it is handling (a DuckDB write, a status reply) first
+            self._thread.join(timeout=30)
+            if self._thread.is_alive():
+                log.warning("the coordinator loop did not stop within 30 s; closing anyway")
             self._thread = None
         for q in self._queryables:
             try:

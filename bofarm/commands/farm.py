@@ -570,17 +570,17 @@ def register(app: typer.Typer) -> None:
                         limit=100,
                     )
                 )
-        if not res.ok:
-            _fail(res.error or "could not read the results")
-        elapsed = time.monotonic() - t0
-        if json_out:
-            typer.echo(json.dumps({"campaign_id": cid, "elapsed_s": elapsed, "columns": res.columns, "rows": res.rows}))
-            return
-        table = render_query(res.columns, res.rows, "table", res.truncated)
-        console.print(table)
-        console.print(
-            f"done in {elapsed:.0f} s. Scores are success rates in % (mean of the final evaluations). "
-            "With so small a budget the difference between conditions is noisy: see docs/campaigns.md for "
-            "a full campaign.",
-            highlight=False,
-        )
+            # the summary is printed before the farm is torn down (workers stopped, sessions closed)
+            if not res.ok:
+                _fail(res.error or "could not read the results")
+            elapsed = time.monotonic() - t0
+            if json_out:
+                typer.echo(json.dumps({"campaign_id": cid, "elapsed_s": elapsed, "columns": res.columns, "rows": res.rows}))
+            else:
+                console.print(render_query(res.columns, res.rows, "table", res.truncated))
+                console.print(
+                    f"done in {elapsed:.0f} s. Scores are success rates in % (mean of the final evaluations). "
+                    "With so small a budget the difference between conditions is noisy: see docs/campaigns.md for "
+                    "a full campaign.",
+                    highlight=False,
+                )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import threading
 from pathlib import Path
 
 from typer.testing import CliRunner
@@ -46,6 +47,9 @@ def test_demo_runs_the_meta_learning_campaign_and_exits_cleanly(tmp_path):
     assert rows[("elbow_large", "bounds")][6] == "elbow_small"  # the source it learned from
     assert "Small budget for a quick demo" in res.output
     assert _children_running_workers() == []
+    # every thread of the farm was joined: none is left to end during interpreter exit (the pump
+    # thread once dropped the last reference to the PointNet model there and aborted `farm demo`)
+    assert [t.name for t in threading.enumerate() if t.name.startswith("bofarm-")] == []
     # the memory was kept (given --db) and holds every evaluation: 4 runs x (6 + 4 + 2)
     from memory import MemoryStore
 
