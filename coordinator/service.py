@@ -289,6 +289,9 @@ class CoordinatorConfig:
     job_timeout_margin_s: float = 30.0
     proposal_threads: int = 1
     poll_s: float = 0.1
+    #: results told to the BO engines are written in one transaction per loop step (at most
+    #: this many per transaction; ``1`` writes each one at once, as before)
+    record_batch_max: int = 256
 
 
 class Coordinator:
@@ -335,6 +338,7 @@ class Coordinator:
         self._order = 0
         self._stopped = threading.Event()
         self._pump_thread: threading.Thread | None = None
+        self._pending_records: list[tuple[Any, dict[str, Any] | None]] = []  # (EvaluationRecord, state)
         self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
 
     # ------------------------------------------------------------------ lifecycle
@@ -404,6 +408,7 @@ class Coordinator:
                 item = self.inbox.get_nowait()
             except queue.Empty:
                 item = None
+        self._flush_records()
         self._schedule()
         return n
 
@@ -486,12 +491,14 @@ class Coordinator:
             elif isinstance(cmd, Record):
                 self._record(m, cmd)
             elif isinstance(cmd, Started):
+                self._flush_records()
                 self._started(m, cmd)
             elif isinstance(cmd, CancelJobs):
                 for j in cmd.job_ids:
                     self._jobs.pop(j, None)
                 self.dispatcher.cancel(cmd.job_ids)
             elif isinstance(cmd, Finished):
+                self._flush_records()  # a run's rows are stored before it is marked finished
                 self._finished(m, cmd)
 
     def _submit_job(self, m: RunMachine, cmd: SubmitJob) -> None:
@@ -598,7 +605,36 @@ class Coordinator:
             sim_settings=cmd.request.settings,
             worker_id=cmd.worker_id or None,
         )
-        self.store.record_evaluation(rec, cmd.state)
+        self._pending_records.append((rec, cmd.state))
+        if len(self._pending_records) >= self.config.record_batch_max:
+            self._flush_records()
+
+    def _flush_records(self) -> None:
+        """Write the evaluations told since the last flush, with their BO snapshots, in one
+        transaction (:meth:`MemoryStore.record_evaluations`).
+
+        Called at the end of every loop step and before any other write of the loop (a run's
+        start or end, control requests), so the file never shows a run ahead of its rows. A result
+        told but not yet written when the process dies is evaluated again after a resume (same
+        seed, same score), exactly as one that had not arrived. If the batch fails, each record is
+        retried alone so that one bad record cannot take the others with it.
+        """
+        batch, self._pending_records = self._pending_records, []
+        if not batch:
+            return
+        try:
+            self.store.record_evaluations(batch)
+            return
+        except Exception as e:  # noqa: BLE001 - retried one by one below
+            if len(batch) == 1:
+                raise
+            log.warning("writing %d evaluations in one transaction failed (%s); writing them one by one", len(batch), e)
+        for rec, state in batch:
+            try:
+                self.store.record_evaluation(rec, state)
+            except Exception as e:  # noqa: BLE001 - the loop carries on; the others are written
+                log.exception("could not record evaluation %s/%d", rec.run_id, rec.iteration)
+                self._note_error(f"could not record evaluation {rec.run_id}/{rec.iteration}: {e}")
 
     def _finished(self, m: RunMachine, cmd: Finished) -> None:
         from memory.records import RunResultRecord
@@ -802,6 +838,7 @@ class Coordinator:
 
     # ------------------------------------------------------------------ control
     def _handle_control(self, c: _Control) -> None:
+        self._flush_records()  # replies and control writes see every result told so far
         try:
             req = decode_request(c.payload, c.endpoint)
         except ProtocolError as e:

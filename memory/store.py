@@ -91,6 +91,11 @@ _EPISODIC_COLS = (
     "failure_reason", "cpu_s", "wall_s", "created_at",
 )
 
+_EPISODIC_COL_LIST = ", ".join(_EPISODIC_COLS)
+_EPISODIC_MARKS = "(" + ", ".join("?" for _ in _EPISODIC_COLS) + ")"
+#: rows per INSERT statement of :meth:`MemoryStore.record_evaluations`
+_INSERT_CHUNK = 64
+
 
 def _json(v: Any) -> str | None:
     if v is None:
@@ -391,8 +396,91 @@ class MemoryStore:
         nothing (neither row nor state) and returns False; the first returns True. The run must
         exist (:meth:`put_run`), else :class:`MemoryStoreError` and nothing is written.
         """
+        return self.record_evaluations([(rec, run_state)])[0]
+
+    def record_evaluations(
+        self, items: Sequence[tuple[EvaluationRecord, dict[str, Any] | None]]
+    ) -> list[bool]:
+        """Store several evaluations, each with the BO state snapshot after its tell, in ONE transaction.
+
+        ``items``: ``[(record, run_state), ...]`` in the order the results were told. Equivalent to
+        calling :meth:`record_evaluation` on each item in order, with the same guarantees, but
+        all-or-nothing and much cheaper per evaluation (one commit, one multi-row INSERT, one
+        UPDATE of the runs' snapshots):
+
+        - idempotent on ``(run_id, iteration, attempt_id)``: an item whose key is already stored
+          (or appears earlier in ``items``) stores nothing, neither row nor state, and gets False;
+        - a run's snapshot becomes the ``run_state`` of its last inserted item that has one;
+        - every run must exist (:meth:`put_run`), else :class:`MemoryStoreError` and nothing at all
+          is written.
+
+        Returns one bool per item: True when its row was inserted.
+        """
+        items = list(items)
+        if not items:
+            return []
+        recs = [rec for rec, _ in items]
+        if len(recs) == 1:
+            r0 = recs[0]
+            what = f"recording evaluation (run {r0.run_id!r}, iteration {r0.iteration}, attempt {r0.attempt_id})"
+        else:
+            what = f"recording {len(recs)} evaluations (runs {sorted({r.run_id for r in recs})[:5]}...)"
+        # a key repeated within the batch: only its first occurrence may be inserted
+        first: dict[tuple[str, int, int], int] = {}
+        for i, rec in enumerate(recs):
+            first.setdefault((rec.run_id, rec.iteration, rec.attempt_id), i)
+        candidates = sorted(first.values())
+        rows = [self._episodic_values(recs[i]) for i in candidates]
+        run_ids = sorted({rec.run_id for rec in recs})
+        inserted = [False] * len(recs)
+        with self._tx(what):
+            known = {r[0] for r in self._conn.execute(
+                f"SELECT run_id FROM runs WHERE run_id IN ({', '.join('?' for _ in run_ids)})", run_ids).fetchall()}
+            missing = [r for r in run_ids if r not in known]
+            if missing:
+                raise MemoryStoreError(f"{what}: unknown run {missing[0]!r}; store it with put_run first")
+            stored = set()
+            for k in range(0, len(rows), _INSERT_CHUNK):
+                chunk = rows[k:k + _INSERT_CHUNK]
+                stored.update(tuple(r) for r in self._conn.execute(
+                    f"INSERT INTO episodic ({_EPISODIC_COL_LIST}) VALUES {', '.join([_EPISODIC_MARKS] * len(chunk))} "
+                    "ON CONFLICT DO NOTHING RETURNING run_id, iteration, attempt_id",
+                    [v for row in chunk for v in row]).fetchall())
+            states: dict[str, dict[str, Any]] = {}
+            for i in candidates:
+                rec = recs[i]
+                if (rec.run_id, rec.iteration, rec.attempt_id) in stored:
+                    inserted[i] = True
+                    if items[i][1] is not None:
+                        states[rec.run_id] = items[i][1]  # later items of the run win
+            for i, rec in enumerate(recs):
+                if not inserted[i]:
+                    self._warn_if_different(rec, what)
+            if states:
+                now = utcnow()
+                vals = [v for run_id, st in states.items() for v in (run_id, _json(st), now)]
+                self._conn.execute(
+                    "UPDATE runs SET bo_state = v.bo_state, updated_at = v.updated_at FROM (VALUES "
+                    + ", ".join("(?, ?, ?)" for _ in states)
+                    + ") AS v(run_id, bo_state, updated_at) WHERE runs.run_id = v.run_id",
+                    vals)
+        return inserted
+
+    def _warn_if_different(self, rec: EvaluationRecord, what: str) -> None:
+        """A result not inserted because its key is stored: warn when its score differs."""
+        prev = self._conn.execute(
+            "SELECT score, status FROM episodic WHERE run_id = ? AND iteration = ? AND attempt_id = ?",
+            [rec.run_id, rec.iteration, rec.attempt_id]).fetchall()
+        if prev and prev[0] != (rec.score, rec.outcome.status.value):
+            log.warning("%s: (run %r, iteration %d, attempt %d) already stored with score %s (%s); the new "
+                        "score %s (%s) is ignored", what, rec.run_id, rec.iteration, rec.attempt_id,
+                        prev[0][0], prev[0][1], rec.score, rec.outcome.status.value)
+
+    @staticmethod
+    def _episodic_values(rec: EvaluationRecord) -> list[Any]:
+        """The episodic row of ``rec``, in :data:`_EPISODIC_COLS` order."""
         o = rec.outcome
-        values = [
+        return [
             rec.campaign_id, rec.run_id, rec.object_name, rec.condition, rec.phase.value,
             rec.iteration, rec.attempt_id, *(rec.params[n] for n in PARAM_NAMES), rec.score,
             [a.value for a in o.attempts], [a.status.value for a in o.attempts],
@@ -402,27 +490,6 @@ class MemoryStore:
             o.evaluator, rec.worker_id, o.status.value, o.failure_reason, o.cpu_s, o.wall_s,
             rec.created_at,
         ]
-        cols = ", ".join(_EPISODIC_COLS)
-        marks = ", ".join("?" for _ in _EPISODIC_COLS)
-        what = f"recording evaluation (run {rec.run_id!r}, iteration {rec.iteration}, attempt {rec.attempt_id})"
-        with self._tx(what):
-            if not self._conn.execute("SELECT 1 FROM runs WHERE run_id = ?", [rec.run_id]).fetchall():
-                raise MemoryStoreError(f"{what}: unknown run {rec.run_id!r}; store it with put_run first")
-            inserted = bool(self._conn.execute(
-                f"INSERT INTO episodic ({cols}) VALUES ({marks}) ON CONFLICT DO NOTHING RETURNING 1",
-                values).fetchall())
-            if not inserted:
-                prev = self._conn.execute(
-                    "SELECT score, status FROM episodic WHERE run_id = ? AND iteration = ? AND attempt_id = ?",
-                    [rec.run_id, rec.iteration, rec.attempt_id]).fetchall()
-                if prev and prev[0] != (rec.score, o.status.value):
-                    log.warning("%s: already stored with score %s (%s); the new score %s (%s) is ignored",
-                                what, prev[0][0], prev[0][1], rec.score, o.status.value)
-            if inserted and run_state is not None:
-                self._conn.execute(
-                    "UPDATE runs SET bo_state = ?, updated_at = ? WHERE run_id = ?",
-                    [_json(run_state), utcnow(), rec.run_id])
-        return inserted
 
     def evaluations(self, run_id: str | None = None, object_name: str | None = None,
                     phases: Sequence[EvalPhase | str] | None = None) -> list[EvaluationRecord]:
