@@ -625,10 +625,13 @@ class Coordinator:
         try:
             self.store.record_evaluations(batch)
             return
-        except Exception as e:  # noqa: BLE001 - retried one by one below
-            if len(batch) == 1:
-                raise
-            log.warning("writing %d evaluations in one transaction failed (%s); writing them one by one", len(batch), e)
+        except Exception as e:  # noqa: BLE001 - never out of the loop; retried one by one below
+            if len(batch) > 1:
+                log.warning("writing %d evaluations in one transaction failed (%s); writing them one by one", len(batch), e)
+            else:
+                log.exception("could not record evaluation %s/%d", batch[0][0].run_id, batch[0][0].iteration)
+                self._note_error(f"could not record evaluation {batch[0][0].run_id}/{batch[0][0].iteration}: {e}")
+                return
         for rec, state in batch:
             try:
                 self.store.record_evaluation(rec, state)
