@@ -235,12 +235,20 @@ class _SlotRunner:
             if item is None:
                 return
             query, job, raw, sent = item
+            cleared = False
             try:
                 try:
                     res = self._execute(job, raw, sent)
                 except _HandBack as e:
                     res = _result(job, self.node.worker_id, self.index, disposition="handed_back", reason=str(e))
-                query.reply(query.key_expr, res.encode())
+                body = res.encode()
+                if self.proc.alive():
+                    # free the slot BEFORE the reply: the reply ends the coordinator's get, which
+                    # sends this slot's next job at once; arriving before the slot was freed, that
+                    # job was handed back as "busy" (and the slot paused for the hand-back backoff)
+                    self._clear_busy()
+                    cleared = True
+                query.reply(query.key_expr, body)
                 if res.disposition == "done":
                     self.done += 1
             except _Refuse as e:
@@ -254,6 +262,8 @@ class _SlotRunner:
             finally:
                 with contextlib.suppress(Exception):
                     query.drop()
+            if cleared:
+                continue  # the next job may already be here: its _execute restarts a dead slot
             if not self.proc.alive() and not self.node.stopping:
                 try:
                     self._restart()
