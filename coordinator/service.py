@@ -349,6 +349,9 @@ class CoordinatorConfig:
     job_timeout_margin_s: float = 30.0
     proposal_threads: int = 1
     poll_s: float = 0.1
+    #: results told to the BO engines are written in one transaction per loop step (at most
+    #: this many per transaction; ``1`` writes each one at once, as before)
+    record_batch_max: int = 256
 
 
 class Coordinator:
@@ -395,11 +398,22 @@ class Coordinator:
         self._query_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-query")
         self._order = 0
         self._stopped = threading.Event()
+        self._pump_thread: threading.Thread | None = None
+        self._pending_records: list[tuple[Any, dict[str, Any] | None]] = []  # (EvaluationRecord, state)
         self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:
+        """Stop and join every thread of the loop (pump, executors). Idempotent.
+
+        Every thread is joined, none left to the interpreter's exit: a daemon thread that ends
+        during interpreter finalisation and drops the last reference to the coordinator frees
+        PyTorch tensors (the PointNet model of the meta-learner) there, and the forced unwind of
+        that thread through PyTorch's C++ code aborts the process ("terminate called without an
+        active exception", exit code 134; seen at the end of `farm demo`).
+        """
         self._stopped.set()
+        self._join_pump()
         # let the developmental memory updates finish (a lost one is recomputed on demand by the
         # next set-up that needs it, but the memory should not depend on that)
         futures_wait(list(self._updates), timeout=60)
@@ -413,11 +427,24 @@ class Coordinator:
         self.inbox.put(_STOP)
 
     def run(self) -> None:
-        """Process the inbox until :meth:`stop`."""
-        pump = threading.Thread(target=self._pump, name="bofarm-events", daemon=True)
-        pump.start()
-        while not self._stopped.is_set():
-            self.step(self.config.poll_s)
+        """Process the inbox until :meth:`stop`; the event pump thread is joined before returning."""
+        self._pump_thread = threading.Thread(target=self._pump, name="bofarm-events", daemon=True)
+        self._pump_thread.start()
+        try:
+            while not self._stopped.is_set():
+                self.step(self.config.poll_s)
+        finally:
+            self._stopped.set()
+            self._join_pump()
+
+    def _join_pump(self) -> None:
+        t = self._pump_thread
+        if t is not None and t is not threading.current_thread():
+            t.join(timeout=5.0)  # it polls every 0.2 s
+            if t.is_alive():
+                log.warning("the event pump thread did not stop within 5 s")
+            else:
+                self._pump_thread = None
 
     def _pump(self) -> None:
         """Forward dispatcher events to the inbox (the only thread blocked on ``Dispatcher.events``)."""
@@ -445,6 +472,7 @@ class Coordinator:
                 item = self.inbox.get_nowait()
             except queue.Empty:
                 item = None
+        self._flush_records()
         self._schedule()
         return n
 
@@ -527,12 +555,14 @@ class Coordinator:
             elif isinstance(cmd, Record):
                 self._record(m, cmd)
             elif isinstance(cmd, Started):
+                self._flush_records()
                 self._started(m, cmd)
             elif isinstance(cmd, CancelJobs):
                 for j in cmd.job_ids:
                     self._jobs.pop(j, None)
                 self.dispatcher.cancel(cmd.job_ids)
             elif isinstance(cmd, Finished):
+                self._flush_records()  # a run's rows are stored before it is marked finished
                 self._finished(m, cmd)
 
     def _submit_job(self, m: RunMachine, cmd: SubmitJob) -> None:
@@ -639,7 +669,39 @@ class Coordinator:
             sim_settings=cmd.request.settings,
             worker_id=cmd.worker_id or None,
         )
-        self.store.record_evaluation(rec, cmd.state)
+        self._pending_records.append((rec, cmd.state))
+        if len(self._pending_records) >= self.config.record_batch_max:
+            self._flush_records()
+
+    def _flush_records(self) -> None:
+        """Write the evaluations told since the last flush, with their BO snapshots, in one
+        transaction (:meth:`MemoryStore.record_evaluations`).
+
+        Called at the end of every loop step and before any other write of the loop (a run's
+        start or end, control requests), so the file never shows a run ahead of its rows. A result
+        told but not yet written when the process dies is evaluated again after a resume (same
+        seed, same score), exactly as one that had not arrived. If the batch fails, each record is
+        retried alone so that one bad record cannot take the others with it.
+        """
+        batch, self._pending_records = self._pending_records, []
+        if not batch:
+            return
+        try:
+            self.store.record_evaluations(batch)
+            return
+        except Exception as e:  # noqa: BLE001 - never out of the loop; retried one by one below
+            if len(batch) > 1:
+                log.warning("writing %d evaluations in one transaction failed (%s); writing them one by one", len(batch), e)
+            else:
+                log.exception("could not record evaluation %s/%d", batch[0][0].run_id, batch[0][0].iteration)
+                self._note_error(f"could not record evaluation {batch[0][0].run_id}/{batch[0][0].iteration}: {e}")
+                return
+        for rec, state in batch:
+            try:
+                self.store.record_evaluation(rec, state)
+            except Exception as e:  # noqa: BLE001 - the loop carries on; the others are written
+                log.exception("could not record evaluation %s/%d", rec.run_id, rec.iteration)
+                self._note_error(f"could not record evaluation {rec.run_id}/{rec.iteration}: {e}")
 
     def _finished(self, m: RunMachine, cmd: Finished) -> None:
         from memory.records import RunResultRecord
@@ -849,6 +911,7 @@ class Coordinator:
 
     # ------------------------------------------------------------------ control
     def _handle_control(self, c: _Control) -> None:
+        self._flush_records()  # replies and control writes see every result told so far
         try:
             req = decode_request(c.payload, c.endpoint)
         except ProtocolError as e:
@@ -1173,7 +1236,10 @@ class CoordinatorService:
         if self.coordinator is not None:
             self.coordinator.stop()
         if self._thread is not None:
-            self._thread.join(timeout=10)
+            # the loop finishes the item it is handling (a DuckDB write, a status reply) first
+            self._thread.join(timeout=30)
+            if self._thread.is_alive():
+                log.warning("the coordinator loop did not stop within 30 s; closing anyway")
             self._thread = None
         for q in self._queryables:
             try:
