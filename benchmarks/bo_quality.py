@@ -28,6 +28,7 @@ import json
 import sys
 import time
 from collections.abc import Callable
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -144,21 +145,51 @@ METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),
 }
 FAMILIES = ["bump", "multimodal", "corner"]
+CACHEABLE = ("random", "tpe", "optuna_gp")  # independent of the BO engine
+
+
+def _load_cache(path: Path | None) -> dict[str, Any]:
+    """``{"scores": {"method/family/seed": true score}, "cpu_s": {...}}``; empty if no file."""
+    try:
+        import optuna
+
+        version = optuna.__version__
+    except ImportError:
+        version = None
+    if path is None or not path.exists():
+        return {"scores": {}, "cpu_s": {}, "optuna": version}
+    doc = json.loads(path.read_text())
+    if version is not None and doc.get("optuna") not in (None, version):
+        raise SystemExit(f"cache {path} was made with optuna {doc['optuna']}, this is {version}; use another file")
+    return {"scores": dict(doc["scores"]), "cpu_s": dict(doc.get("cpu_s", {})), "optuna": doc.get("optuna", version)}
+
+
+def _cached_all(cache: dict[str, Any], m: str, families: list[str], seeds: list[int]) -> bool:
+    return all(f"{m}/{f}/{s}" in cache["scores"] for f in families for s in seeds)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--seed-start", type=int, default=0, help="first seed (seeds run from here)")
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="JSON cache of the baselines' true scores (random, tpe, optuna_gp depend only on the "
+        "seed's problem and noise stream): read if present, updated with new runs",
+    )
     ap.add_argument("--quick", action="store_true", help="2 seeds, to check the script")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--families", nargs="+", default=FAMILIES, choices=FAMILIES)
     ap.add_argument("--json", type=Path, default=None, help="write every run's true score here")
     args = ap.parse_args()
-    seeds = list(range(2 if args.quick else args.seeds))
+    seeds = list(range(args.seed_start, args.seed_start + (2 if args.quick else args.seeds)))
+    cache = _load_cache(args.cache)
     try:
         import optuna  # noqa: F401
     except ImportError:
-        skipped = [m for m in args.methods if m in ("tpe", "optuna_gp")]
+        skipped = [m for m in args.methods if m in ("tpe", "optuna_gp") and not _cached_all(cache, m, args.families, seeds)]
         if skipped:
             print(f"optuna not installed: skipping {skipped}")
         args.methods = [m for m in args.methods if m not in skipped]
@@ -168,20 +199,31 @@ def main() -> None:
         for s in seeds:
             prob = make_problem(fam, s)
             for m in args.methods:
+                key = f"{m}/{fam}/{s}"
+                if m in CACHEABLE and key in cache["scores"]:
+                    results[fam][m].append(cache["scores"][key])
+                    cpu[m] += cache["cpu_s"].get(key, float("nan"))
+                    continue
                 t0 = time.process_time()
                 best = METHODS[m](prob, s)
-                cpu[m] += time.process_time() - t0
+                dt = time.process_time() - t0
+                cpu[m] += dt
                 results[fam][m].append(true_score(prob, best))
+                if m in CACHEABLE and args.cache is not None:
+                    cache["scores"][key] = results[fam][m][-1]
+                    cache["cpu_s"][key] = dt
+                    args.cache.write_text(json.dumps(cache, indent=1, sort_keys=True))
             print(f"  {fam} seed {s}: " + ", ".join(f"{m}={results[fam][m][-1]:.1f}" for m in args.methods), flush=True)
     print(f"\nTrue score (100·p) of the returned point; {len(seeds)} seeds, budget {BUDGET} (+{N_FINAL} final for BO)")
-    header = f"{'family':<11} {'method':<18} {'mean':>6} {'median':>7} {'worst':>6}"
+    header = f"{'family':<11} {'method':<26} {'mean':>6} {'± se':>5} {'median':>7} {'worst':>6}"
     print(header)
     for fam in args.families + ["all"]:
         for m in args.methods:
             v = np.array(
                 sum((results[f][m] for f in args.families), []) if fam == "all" else results[fam][m]
             )
-            print(f"{fam:<11} {m:<18} {v.mean():>6.1f} {np.median(v):>7.1f} {v.min():>6.1f}")
+            se = v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan")
+            print(f"{fam:<11} {m:<26} {v.mean():>6.1f} {se:>5.1f} {np.median(v):>7.1f} {v.min():>6.1f}")
     n_runs = len(seeds) * len(args.families)
     print("\nCPU s per run: " + ", ".join(f"{m}={cpu[m] / n_runs:.1f}" for m in args.methods))
     if args.json:

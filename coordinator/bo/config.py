@@ -66,6 +66,19 @@ class BOConfig(BaseModel):
     n_restarts: int = Field(20, ge=1, description="random starts of the GP likelihood (matern32)")
     sklearn_restarts: int = Field(3, ge=0, description="n_restarts_optimizer of the sklearn GP")
     gp_warm_start: bool = Field(True, description="add the previous fit's hyperparameters as a start")
+    gp_fit: Literal["ml", "map"] = Field(
+        "ml",
+        description="matern32 hyperparameters: 'ml' (multi-start maximum likelihood, as DiceKriging) "
+        "or 'map' (the same search on likelihood x the weak log-normal priors below; a deliberate "
+        "deviation, see docs/bo.md)",
+    )
+    gp_theta_prior_loc: float = Field(0.0, description="MAP: mean of log θ_j (θ in the unit cube)")
+    gp_theta_prior_scale: float = Field(1.0, gt=0.0, description="MAP: sd of log θ_j")
+    gp_noise_prior_loc: float = Field(-2.3, description="MAP: mean of log(τ²/σ²), noise-to-signal ratio")
+    gp_noise_prior_scale: float = Field(1.5, gt=0.0, description="MAP: sd of log(τ²/σ²)")
+    gp_theta_upper: float = Field(
+        2.0, gt=0.0, description="upper bound of θ_j as a multiple of the design's range (DiceKriging: 2)"
+    )
     cma_sigma0: float = Field(0.25, gt=0.0, description="initial CMA-ES step size, unit cube")
     cma_ipop_restarts: int = Field(1, ge=0, description="IPOP restarts per start (population x2)")
     cma_random_starts: int = Field(1, ge=0, description="extra CMA-ES starts: best of a random screen")
@@ -76,6 +89,13 @@ class BOConfig(BaseModel):
     cma_tol_fun: float = Field(1e-2, gt=0.0, description="stop when log-EQI improves less (10 gens)")
     cma_tol_x: float = Field(1e-2, gt=0.0, description="stop when the population sd (unit cube) is below")
     cma_max_resampling: int = Field(5, ge=0, description="cmaes n_max_resampling before clipping")
+    cma_snap_bounds: float = Field(
+        0.0,
+        ge=0.0,
+        lt=0.5,
+        description="after CMA-ES, greedily move coordinates within this distance (unit cube) of a "
+        "bound onto it while the criterion improves; 0 = off",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> BOConfig:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import LinAlgError, cho_solve, cholesky, solve_triangular
@@ -66,6 +67,44 @@ def matern32_product_corr(A: np.ndarray) -> np.ndarray:
     return np.exp(-A.sum(axis=-1)) * np.prod(1.0 + A, axis=-1)
 
 
+@dataclass(frozen=True)
+class GPPrior:
+    """Weak priors that turn the likelihood fit into a MAP fit (:class:`MaternProductGP`).
+
+    ``log θ_j ~ Normal(theta_loc, theta_scale²)`` for every length-scale (θ in the units of
+    ``X``: the unit cube in the engine) and ``log(τ²/σ²) ~ Normal(noise_loc, noise_scale²)`` on
+    the noise-to-signal variance ratio, i.e. on ``log((1−α)/α)``. Both are log-normal, so the
+    fit never reaches the "all noise" (α → 0) or "no noise" (α → 1) edges by the data alone
+    unless the data insist. The minimised objective becomes ``NLL + neg_log(p)``; constants
+    dropped.
+    """
+
+    theta_loc: float
+    theta_scale: float
+    noise_loc: float
+    noise_scale: float
+
+    def __post_init__(self) -> None:
+        if not (self.theta_scale > 0 and self.noise_scale > 0):
+            raise ValueError(f"prior scales must be > 0, got {self.theta_scale}, {self.noise_scale}")
+        if not (math.isfinite(self.theta_loc) and math.isfinite(self.noise_loc)):
+            raise ValueError("prior locations must be finite")
+
+    def neg_log(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``P: (S, d+1)`` rows ``[log θ_1..log θ_d, α]`` -> (``(S,)`` −log prior, ``(S, d+1)`` gradient)."""
+        P = np.atleast_2d(np.asarray(P, dtype=float))
+        d = P.shape[1] - 1
+        zt = (P[:, :d] - self.theta_loc) / self.theta_scale
+        a = np.clip(P[:, d], 1e-12, 1.0 - 1e-12)
+        zl = (np.log1p(-a) - np.log(a) - self.noise_loc) / self.noise_scale
+        val = 0.5 * np.sum(zt * zt, axis=1) + 0.5 * zl * zl
+        grad = np.empty_like(P)
+        grad[:, :d] = zt / self.theta_scale
+        # d log((1−α)/α)/dα = −1/(α(1−α))
+        grad[:, d] = -zl / self.noise_scale / (a * (1.0 - a))
+        return val, grad
+
+
 class MaternProductGP:
     """Exact GP, tensor-product Matérn 3/2 with an estimated nugget (DiceKriging-like).
 
@@ -77,6 +116,10 @@ class MaternProductGP:
         How many of the best starts are refined by L-BFGS-B (1 = "keep the best, refine").
     random_state:
         ``numpy.random.Generator`` (consumed) or an int seed. Required: no hidden global RNG.
+    prior:
+        Optional :class:`GPPrior`: maximise the posterior (MAP) instead of the likelihood.
+    theta_upper:
+        Upper bound of θ_j as a multiple of the design's range in dimension j (DiceKriging: 2).
     extra_starts:
         Optional ``(k, d+1)`` rows ``[θ_1..θ_d, α]`` added to the random starts (e.g. the previous
         fit's hyperparameters); rows outside the bounds of the current design are ignored.
@@ -94,7 +137,13 @@ class MaternProductGP:
         random_state: np.random.Generator | int | None = None,
         extra_starts: np.ndarray | None = None,
         max_iter: int = 200,
+        prior: GPPrior | None = None,
+        theta_upper: float = 2.0,
     ) -> None:
+        if not theta_upper > 0.0:
+            raise ValueError(f"theta_upper must be > 0, got {theta_upper}")
+        self.prior = prior
+        self.theta_upper = theta_upper
         self.n_starts = n_starts
         self.n_refine = n_refine
         self.random_state = random_state
@@ -138,6 +187,20 @@ class MaternProductGP:
         g_alpha = 0.5 * (float(WR.sum()) - float(np.trace(W)))
         return nll, np.concatenate([g_theta, [g_alpha]])
 
+    def _objective(self, p: np.ndarray, D: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+        """What L-BFGS-B minimises: the NLL (ML) or NLL − log prior (MAP), with its gradient."""
+        f, g = self._nll_grad(p, D, y)
+        if self.prior is None or f >= 1e25:
+            return f, g
+        pv, pg = self.prior.neg_log(p[None, :])
+        return f + float(pv[0]), g + pg[0]
+
+    def _batch_objective(self, P: np.ndarray, D: np.ndarray, y: np.ndarray) -> np.ndarray:
+        vals = self._batch_nll(P, D, y)
+        if self.prior is not None:
+            vals = vals + self.prior.neg_log(P)[0]
+        return vals
+
     @staticmethod
     def _batch_nll(P: np.ndarray, D: np.ndarray, y: np.ndarray) -> np.ndarray:
         """NLL of many parameter rows ``P: (S, d+1)`` at once (no gradient) -> ``(S,)``."""
@@ -176,7 +239,7 @@ class MaternProductGP:
 
     # -- estimator API ------------------------------------------------------------------------
     def fit(self, X: np.ndarray, y: np.ndarray) -> MaternProductGP:
-        """Maximum-likelihood fit. ``X: (n, d)``, ``y: (n,)`` finite; returns ``self``."""
+        """Maximum-likelihood (or, with ``prior``, MAP) fit. ``X: (n, d)``, ``y: (n,)`` finite; returns ``self``."""
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float).reshape(-1)
         if X.ndim != 2 or X.shape[0] != y.shape[0] or X.shape[0] < 2:
@@ -189,7 +252,7 @@ class MaternProductGP:
         D = np.abs(X[:, None, :] - X[None, :, :])
         ranges = X.max(axis=0) - X.min(axis=0)
         ranges = np.where(ranges > 0, ranges, 1.0)
-        upper_theta = 2.0 * ranges
+        upper_theta = self.theta_upper * ranges
         lo = np.concatenate([np.full(d, math.log(THETA_MIN)), [0.0]])
         hi = np.concatenate([np.log(upper_theta), [ALPHA_MAX]])
         # random starts: θ_j uniform in [0.2, 2]·range_j, α uniform in [0.3, 0.99]. Not near
@@ -211,14 +274,14 @@ class MaternProductGP:
             # a prior-like posterior: constant mean, θ = the design's ranges, half nugget, unit
             # variance. EQI then favours points far from the design, i.e. it explores.
             return self._fit_flat(X, ys, ranges)
-        vals = self._batch_nll(starts, D, ys)
+        vals = self._batch_objective(starts, D, ys)
         order = np.argsort(vals, kind="stable")
         best_p, best_f = starts[order[0]], float(vals[order[0]])
         for k in order[: max(1, int(self.n_refine))]:
             if not np.isfinite(vals[k]):
                 continue
             res = minimize(
-                self._nll_grad,
+                self._objective,
                 starts[k],
                 args=(D, ys),
                 jac=True,
@@ -293,7 +356,10 @@ class MaternProductGP:
 
     def condition(self, X: np.ndarray, y: np.ndarray) -> MaternProductGP:
         """A copy with the same θ, α, σ², τ², β and output scaling, conditioned on ``(X, y)``."""
-        new = MaternProductGP(n_starts=self.n_starts, n_refine=self.n_refine, random_state=0)
+        new = MaternProductGP(
+            n_starts=self.n_starts, n_refine=self.n_refine, random_state=0,
+            prior=self.prior, theta_upper=self.theta_upper,
+        )
         new.theta_, new.alpha_, new.nll_ = self.theta_, self.alpha_, self.nll_
         new.y_mean_, new.y_sd_ = self.y_mean_, self.y_sd_
         ys = (np.asarray(y, dtype=float) - self.y_mean_) / self.y_sd_

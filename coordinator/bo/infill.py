@@ -32,6 +32,7 @@ class CMASettings:
     tol_x: float = 1e-2
     max_resampling: int = 5
     screen_size: int = 500
+    snap_bounds: float = 0.0  # > 0: greedy face search from the best point (see _snap_to_faces)
 
 
 @dataclass
@@ -157,4 +158,40 @@ def maximise(
             if lane.tell(X, vals, cap, rng, best_v, ends):
                 keep.append(lane)
         lanes = keep
+    if settings.snap_bounds > 0.0 and np.isfinite(best_v):
+        best_x, best_v, k = _snap_to_faces(f, best_x, best_v, settings.snap_bounds)
+        n_evals += k
     return CMAResult(x=best_x, value=best_v, n_evals=n_evals, n_generations=n_gens)
+
+
+def _snap_to_faces(
+    f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, v: float, width: float
+) -> tuple[np.ndarray, float, int]:
+    """Greedy search over the box's faces near ``x``: returns ``(x, f(x), evaluations)``.
+
+    Each round tries, in one vectorised call, every coordinate of ``x`` within ``width`` of a
+    bound (and not on it) moved onto that bound, plus all of them at once; the best move is
+    kept if it improves ``f`` strictly, else the search stops. Why: ``cmaes.CMA`` handles the box
+    by resampling and only then clipping, so its samples almost never lie *on* a face, while a
+    GP criterion's maximum often does (the predictive sd grows towards the box's faces and
+    corners; gradient-based optimisers such as L-BFGS-B end there on active bounds).
+    """
+    x = x.copy()
+    n_evals = 0
+    for _ in range(x.shape[0]):
+        dist = np.minimum(x, 1.0 - x)
+        idx = np.flatnonzero((dist > 0.0) & (dist < width))
+        if idx.size == 0:
+            break
+        target = np.where(x[idx] < 0.5, 0.0, 1.0)
+        C = np.repeat(x[None, :], idx.size + (1 if idx.size > 1 else 0), axis=0)
+        C[np.arange(idx.size), idx] = target
+        if idx.size > 1:
+            C[-1, idx] = target
+        vals = np.asarray(f(C), dtype=float)
+        n_evals += C.shape[0]
+        i = int(np.argmax(vals))
+        if not vals[i] > v:
+            break
+        x, v = C[i].copy(), float(vals[i])
+    return x, v, n_evals

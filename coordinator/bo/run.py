@@ -23,7 +23,7 @@ import numpy as np
 from coordinator.bo.config import ALLOWED_TRANSITIONS, BOConfig, Phase, Proposal, RunResult
 from coordinator.bo.design import maximin_lhs
 from coordinator.bo.eqi import log_eqi, quantile_min
-from coordinator.bo.gp import MaternProductGP, SklearnARDGP
+from coordinator.bo.gp import GPPrior, MaternProductGP, SklearnARDGP
 from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
 from shared.space import SearchSpace
@@ -253,8 +253,20 @@ class BORun:
             extra = None
             if cfg.gp_warm_start and self._gp_hyper is not None:
                 extra = np.array(self._gp_hyper, dtype=float)[None, :]
+            prior = None
+            if cfg.gp_fit == "map":
+                prior = GPPrior(
+                    theta_loc=cfg.gp_theta_prior_loc,
+                    theta_scale=cfg.gp_theta_prior_scale,
+                    noise_loc=cfg.gp_noise_prior_loc,
+                    noise_scale=cfg.gp_noise_prior_scale,
+                )
             gp: MaternProductGP | SklearnARDGP = MaternProductGP(
-                n_starts=cfg.n_restarts, random_state=self._rng, extra_starts=extra
+                n_starts=cfg.n_restarts,
+                random_state=self._rng,
+                extra_starts=extra,
+                prior=prior,
+                theta_upper=cfg.gp_theta_upper,
             ).fit(U, y)
             self._gp_hyper = [float(v) for v in gp.hyperparameters()]
             return gp
@@ -273,6 +285,7 @@ class BORun:
             tol_x=c.cma_tol_x,
             max_resampling=c.cma_max_resampling,
             screen_size=c.cma_screen_size,
+            snap_bounds=c.cma_snap_bounds,
         )
 
     def _infill_points(self, k: int) -> list[list[float]]:
