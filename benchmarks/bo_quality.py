@@ -15,9 +15,12 @@ final evaluations on its chosen point (they do not change the point), baselines 
 observed point (random search, Optuna TPE and GP samplers, 30 trials each).
 
 Methods: ``bo`` (the defaults: Picheny's EQI fed the noisy-observation sd, our Matérn-3/2
-product GP), ``bo_latent_sd`` (EQI on the latent sd), ``bo_mlrmbo`` (mlrMBO's τ-for-τ² formula),
-``bo_mlrmbo_latent_sd``, ``bo_sklearn`` / ``bo_sklearn_latent_sd`` (sklearn ARD Matérn kernel),
-``random``, ``tpe``, ``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
+product GP fitted by MAP with the weak priors of docs/bo.md), ``bo_mlrmbo`` (the same with
+mlrMBO's τ-for-τ² formula), ``bo_ml`` / ``bo_ml_mlrmbo`` (the paper's maximum-likelihood fit, the
+defaults before the MAP change; ``bo_ml_mlrmbo`` is the full mlrMBO setting), ``*_latent_sd``
+(EQI on the latent sd), ``bo_map_noise_prior_only`` (ablation: flat θ prior), ``bo_sklearn`` /
+``bo_sklearn_latent_sd`` (sklearn ARD Matérn kernel, its own ML fit), ``random``, ``tpe``,
+``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
 reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``.
 """
 
@@ -132,14 +135,27 @@ def run_optuna(p: Problem, seed: int, sampler_name: str) -> dict[str, float]:
     return {k: float(v) for k, v in study.best_params.items()}
 
 
+ML = {"gp_fit": "ml"}  # the paper's fit (DiceKriging's multi-start maximum likelihood)
+MAP = {  # the defaults since the MAP change (see docs/bo.md)
+    "gp_fit": "map",
+    "gp_theta_prior_loc": 3.06,
+    "gp_theta_prior_scale": 3.0,
+    "gp_noise_prior_loc": -3.5,
+    "gp_noise_prior_scale": 1.0,
+}
 METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     # every BO setting is spelled out, so a method's figures do not move with the defaults
-    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy"),
-    "bo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="latent"),
-    "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy"),
-    "bo_mlrmbo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="latent"),
-    "bo_sklearn_latent_sd": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="latent"),
+    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP),
+    "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP),
+    "bo_ml": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **ML),
+    "bo_ml_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **ML),
+    "bo_ml_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="latent", **ML),
+    "bo_ml_mlrmbo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="latent", **ML),
+    "bo_map_noise_prior_only": lambda p, s: run_bo(
+        p, s, eqi_variant="picheny", eqi_sd="noisy", **{**MAP, "gp_theta_prior_scale": 100.0}
+    ),
     "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy"),
+    "bo_sklearn_latent_sd": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="latent"),
     "random": run_random,
     "tpe": lambda p, s: run_optuna(p, s, "tpe"),
     "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),
@@ -162,6 +178,17 @@ def _load_cache(path: Path | None) -> dict[str, Any]:
     if version is not None and doc.get("optuna") not in (None, version):
         raise SystemExit(f"cache {path} was made with optuna {doc['optuna']}, this is {version}; use another file")
     return {"scores": dict(doc["scores"]), "cpu_s": dict(doc.get("cpu_s", {})), "optuna": doc.get("optuna", version)}
+
+
+def _save_cache(path: Path, cache: dict[str, Any]) -> None:
+    """Merge into the file (another process may be filling other keys), then write it whole."""
+    if path.exists():
+        disk = json.loads(path.read_text())
+        for part in ("scores", "cpu_s"):
+            cache[part] = {**disk.get(part, {}), **cache[part]}
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(cache, indent=1, sort_keys=True))
+    tmp.replace(path)
 
 
 def _cached_all(cache: dict[str, Any], m: str, families: list[str], seeds: list[int]) -> bool:
@@ -212,7 +239,7 @@ def main() -> None:
                 if m in CACHEABLE and args.cache is not None:
                     cache["scores"][key] = results[fam][m][-1]
                     cache["cpu_s"][key] = dt
-                    args.cache.write_text(json.dumps(cache, indent=1, sort_keys=True))
+                    _save_cache(args.cache, cache)
             print(f"  {fam} seed {s}: " + ", ".join(f"{m}={results[fam][m][-1]:.1f}" for m in args.methods), flush=True)
     print(f"\nTrue score (100·p) of the returned point; {len(seeds)} seeds, budget {BUDGET} (+{N_FINAL} final for BO)")
     header = f"{'family':<11} {'method':<26} {'mean':>6} {'± se':>5} {'median':>7} {'worst':>6}"

@@ -67,15 +67,19 @@ class BOConfig(BaseModel):
     sklearn_restarts: int = Field(3, ge=0, description="n_restarts_optimizer of the sklearn GP")
     gp_warm_start: bool = Field(True, description="add the previous fit's hyperparameters as a start")
     gp_fit: Literal["ml", "map"] = Field(
-        "ml",
-        description="matern32 hyperparameters: 'ml' (multi-start maximum likelihood, as DiceKriging) "
-        "or 'map' (the same search on likelihood x the weak log-normal priors below; a deliberate "
-        "deviation, see docs/bo.md)",
+        "map",
+        description="matern32 hyperparameters: 'map' (default: the multi-start search on likelihood "
+        "x the weak log-normal priors below; a deliberate deviation from DiceKriging, see "
+        "docs/bo.md) or 'ml' (multi-start maximum likelihood, as DiceKriging / the paper)",
     )
-    gp_theta_prior_loc: float = Field(0.0, description="MAP: mean of log θ_j (θ in the unit cube)")
-    gp_theta_prior_scale: float = Field(1.0, gt=0.0, description="MAP: sd of log θ_j")
-    gp_noise_prior_loc: float = Field(-2.3, description="MAP: mean of log(τ²/σ²), noise-to-signal ratio")
-    gp_noise_prior_scale: float = Field(1.5, gt=0.0, description="MAP: sd of log(τ²/σ²)")
+    gp_theta_prior_loc: float = Field(
+        3.06, description="MAP: mean of log θ_j, θ in the unit cube (√3·exp(√2 + ½ log 9), Hvarfner et al. 2024)"
+    )
+    gp_theta_prior_scale: float = Field(3.0, gt=0.0, description="MAP: sd of log θ_j")
+    gp_noise_prior_loc: float = Field(
+        -3.5, description="MAP: mean of log(τ²/σ²), the noise-to-signal variance ratio (median 0.03)"
+    )
+    gp_noise_prior_scale: float = Field(1.0, gt=0.0, description="MAP: sd of log(τ²/σ²)")
     gp_theta_upper: float = Field(
         2.0, gt=0.0, description="upper bound of θ_j as a multiple of the design's range (DiceKriging: 2)"
     )

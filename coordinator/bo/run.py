@@ -28,7 +28,10 @@ from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
 from shared.space import SearchSpace
 
-STATE_VERSION = 1
+STATE_VERSION = 2
+# Config fields added since state version 1, with the value a version-1 run used: a restored
+# version-1 run keeps behaving as it did (the MAP fit became the default in version 2).
+_V1_CONFIG_DEFAULTS: dict[str, Any] = {"gp_fit": "ml", "cma_snap_bounds": 0.0}
 _BLAS: list[Any] = []  # lazily created threadpoolctl controller (a cache of library handles)
 
 
@@ -493,12 +496,20 @@ class BORun:
     @classmethod
     def from_state(cls, state: Mapping[str, Any]) -> BORun:
         """Rebuild a run from :meth:`to_state`'s dict (e.g. after ``json.loads``)."""
-        if not isinstance(state, Mapping) or state.get("version") != STATE_VERSION:
+        if not isinstance(state, Mapping) or state.get("version") not in (1, STATE_VERSION):
             got = state.get("version") if isinstance(state, Mapping) else type(state).__name__
-            raise BOError(f"unsupported BO state version {got!r}; this code reads version {STATE_VERSION}")
+            raise BOError(
+                f"unsupported BO state version {got!r}; this code reads versions 1 and {STATE_VERSION}"
+            )
         try:
             space = SearchSpace.from_bounds({n: (lo, hi) for n, lo, hi in state["space"]})
-            config = BOConfig.model_validate(state["config"])
+            cfg_doc = dict(state["config"])
+            if state["version"] == 1:
+                extra = sorted(set(cfg_doc) & set(_V1_CONFIG_DEFAULTS))
+                if extra:
+                    raise ValueError(f"a version-1 state cannot hold the config fields {extra}")
+                cfg_doc.update(_V1_CONFIG_DEFAULTS)
+            config = BOConfig.model_validate(cfg_doc)
             run = cls.__new__(cls)
             run.space = space
             run.config = config

@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import qmc
 
 from coordinator.bo.design import maximin_lhs, min_pairwise_distance
-from coordinator.bo.infill import CMASettings, maximise
+from coordinator.bo.infill import CMASettings, _snap_to_faces, maximise
 
 
 def test_maximin_lhs_is_a_lhs_and_beats_random_lhs() -> None:
@@ -61,3 +61,30 @@ def test_cma_first_start_is_the_given_point() -> None:
 
     res = maximise(f, x0, np.random.default_rng(0), CMASettings(random_starts=0, ipop_restarts=0))
     assert np.max(np.abs(res.x - x0)) < 0.02
+
+
+def test_face_snapping_reaches_the_bounds_and_never_loses() -> None:
+    """The face search puts near-bound coordinates exactly on the bounds when the criterion
+    gains, leaves interior ones alone, and never lowers the value."""
+    target = np.array([1.0, 0.0, 1.0, 0.4])
+
+    def f(X: np.ndarray) -> np.ndarray:
+        return -np.sum(np.abs(X - target), axis=1)
+
+    x0 = np.array([0.93, 0.05, 0.88, 0.41])
+    x, v, k = _snap_to_faces(f, x0, float(f(x0[None])[0]), width=0.15)
+    assert np.array_equal(x[:3], target[:3]) and x[3] == 0.41 and k > 0
+    assert v == pytest.approx(-0.01)
+    x, v, _ = _snap_to_faces(f, x0, float(f(x0[None])[0]), width=0.1)  # 0.88 is 0.12 from 1
+    assert x[2] == 0.88 and x[0] == 1.0 and x[1] == 0.0
+    # a criterion that is worse on the faces: nothing moves
+    g = lambda X: -np.sum((X - 0.1) ** 2, axis=1)  # noqa: E731
+    y0 = np.array([0.05, 0.2])
+    x, v, _ = _snap_to_faces(g, y0, float(g(y0[None])[0]), width=0.2)
+    assert np.array_equal(x, y0)
+    # inside maximise: never worse than without, never outside the box
+    h = lambda X: -np.sum((X - np.array([1.02, -0.03, 0.5])) ** 2, axis=1)  # noqa: E731
+    plain = maximise(h, np.full(3, 0.5), np.random.default_rng(3), CMASettings())
+    snap = maximise(h, np.full(3, 0.5), np.random.default_rng(3), CMASettings(snap_bounds=0.2))
+    assert snap.value >= plain.value and snap.x[0] == 1.0 and snap.x[1] == 0.0
+    assert np.all((snap.x >= 0) & (snap.x <= 1))

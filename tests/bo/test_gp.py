@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import approx_fprime
 
-from coordinator.bo.gp import ALPHA_MAX, MaternProductGP, SklearnARDGP
+from coordinator.bo.gp import ALPHA_MAX, GPPrior, MaternProductGP, SklearnARDGP
 
 
 def _data(n: int = 30, d: int = 4, noise: float = 0.1, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -92,3 +92,67 @@ def test_sklearn_kernel() -> None:
     assert np.all(gp.predict(X)[1] >= np.sqrt(gp.nugget_) * 0.99)
     kb = gp.condition(np.vstack([X, Xs[:1]]), np.concatenate([y, mean[:1]]))
     assert kb.predict(Xs[:1])[1][0] < sd[0]
+
+
+# -- MAP fit (BOConfig.gp_fit = "map") ----------------------------------------------------------
+def test_map_objective_gradient_matches_finite_differences() -> None:
+    X, y = _data(n=20)
+    prior = GPPrior(theta_loc=0.5, theta_scale=1.3, noise_loc=-3.0, noise_scale=0.8)
+    gp = MaternProductGP(random_state=0, prior=prior)
+    D = np.abs(X[:, None, :] - X[None, :, :])
+    ys = (y - y.mean()) / y.std()
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        p = np.concatenate([np.log(rng.uniform(0.1, 2.0, X.shape[1])), [rng.uniform(0.05, 0.99)]])
+        f, g = gp._objective(p, D, ys)
+        num = approx_fprime(p, lambda q: gp._objective(q, D, ys)[0], 1e-7)
+        assert np.allclose(g, num, rtol=1e-4, atol=1e-4)
+        # the objective is the NLL plus the prior's -log density, in one batch as well
+        assert f == pytest.approx(gp._nll_grad(p, D, ys)[0] + float(prior.neg_log(p[None, :])[0][0]), rel=1e-12)
+        assert gp._batch_objective(p[None, :], D, ys)[0] == pytest.approx(f, rel=1e-10)
+    # the prior term alone: value 0 at its mode, analytic gradient
+    p = np.array([0.5, 0.5, 1.0 / (1.0 + np.exp(-3.0))])  # log θ = loc, log((1-α)/α) = -3
+    val, grad = prior.neg_log(p[None, :])
+    assert val[0] == pytest.approx(0.0, abs=1e-12) and np.allclose(grad, 0.0, atol=1e-9)
+
+
+def test_map_prior_pulls_hyperparameters() -> None:
+    # pure noise: maximum likelihood says "all noise" (α near 0); a noise prior keeps a signal
+    rng = np.random.default_rng(0)
+    X = rng.random((25, 3))
+    y = rng.standard_normal(25)
+    ml = MaternProductGP(random_state=0).fit(X, y)
+    tight = GPPrior(theta_loc=np.log(0.7), theta_scale=0.05, noise_loc=np.log(0.25), noise_scale=0.05)
+    mp = MaternProductGP(random_state=0, prior=tight).fit(X, y)
+    assert ml.alpha_ < 0.3
+    assert mp.alpha_ == pytest.approx(0.8, abs=0.02)  # τ²/σ² = 0.25
+    assert np.allclose(mp.theta_, 0.7, rtol=0.1)
+    assert mp.nugget_ / mp.sigma2_ == pytest.approx(0.25, rel=0.1)
+    # with informative data a weak prior leaves a good fit: short θ where the signal is
+    Xd, yd = _data(40, noise=0.05)
+    weak = GPPrior(theta_loc=3.06, theta_scale=3.0, noise_loc=-3.5, noise_scale=1.0)
+    gp = MaternProductGP(random_state=0, prior=weak).fit(Xd, yd)
+    Xt, yt = _data(200, seed=5, noise=0.0)
+    assert np.sqrt(np.mean((gp.predict(Xt)[0] - yt) ** 2)) < 0.35 * np.std(yt)
+    assert gp.theta_[0] < gp.theta_[3]  # x0 matters (sin 3x), x3 does not
+    # the conditioned copy keeps the prior and the bound
+    assert gp.condition(Xd, yd).prior is weak
+
+
+def test_gp_prior_and_bound_reject_bad_values() -> None:
+    with pytest.raises(ValueError, match="scales"):
+        GPPrior(theta_loc=0.0, theta_scale=0.0, noise_loc=0.0, noise_scale=1.0)
+    with pytest.raises(ValueError, match="finite"):
+        GPPrior(theta_loc=float("nan"), theta_scale=1.0, noise_loc=0.0, noise_scale=1.0)
+    with pytest.raises(ValueError, match="theta_upper"):
+        MaternProductGP(random_state=0, theta_upper=0.0)
+
+
+def test_theta_upper_bounds_the_lengthscales() -> None:
+    rng = np.random.default_rng(1)
+    X = rng.random((20, 2))
+    y = X[:, 0] + 0.01 * rng.standard_normal(20)  # linear: ML wants θ as long as allowed
+    ranges = X.max(0) - X.min(0)
+    for k in (0.5, 2.0):
+        gp = MaternProductGP(random_state=0, theta_upper=k).fit(X, y)
+        assert np.all(gp.theta_ <= k * ranges * (1 + 1e-9))

@@ -339,3 +339,44 @@ def test_constant_objective_still_explores_and_finishes(kernel: str) -> None:
     assert run.phase is Phase.DONE and run.result.final_mean == 0.0
     search = seen[: FAST["n_init"] + FAST["n_infill"]]
     assert len(set(search)) == len(search)
+
+
+def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
+    """A state saved before the MAP default (version 1, no gp_* / cma_snap_bounds fields) is
+    restored with the fit it ran with, and continues exactly like that (ML) run."""
+    cfg = BOConfig(**FAST, gp_fit="ml")
+    ref = BORun(SPACE3, cfg, seed=4)
+    trace: list[Any] = []
+    snaps: list[tuple[int, str]] = []
+    _drive(ref, trace, snaps, 1)
+    new_fields = {"gp_fit", "gp_theta_prior_loc", "gp_theta_prior_scale", "gp_noise_prior_loc",
+                  "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds"}
+    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
+    old = json.loads(snap)
+    old["version"] = 1
+    old["config"] = {k: v for k, v in old["config"].items() if k not in new_fields}
+    run = BORun.from_state(old)
+    assert run.config.gp_fit == "ml" and run.config.cma_snap_bounds == 0.0
+    rest: list[Any] = []
+    _drive(run, rest, None, 1)
+    assert rest == trace[pos:]
+    assert run.to_state()["version"] == 2
+    # the same state read as a version-2 state would silently switch to the MAP default: it
+    # differs, which is why version 1 is read with its own defaults
+    assert BOConfig.model_validate(old["config"]).gp_fit == "map"
+    bad = {**old, "config": {**old["config"], "gp_fit": "map"}}
+    with pytest.raises(BOError, match="version-1"):
+        BORun.from_state(bad)
+
+
+def test_map_default_differs_from_ml_and_is_recorded() -> None:
+    runs = {}
+    for fit in ("map", "ml"):
+        run = BORun(SPACE3, BOConfig(**FAST, gp_fit=fit), seed=2)
+        trace: list[Any] = []
+        _drive(run, trace, None, 1)
+        runs[fit] = (trace, run.to_state())
+    assert BOConfig().gp_fit == "map"
+    assert runs["map"][1]["config"]["gp_fit"] == "map" and runs["ml"][1]["config"]["gp_fit"] == "ml"
+    assert runs["map"][0][:8] == runs["ml"][0][:8]  # the same initial design
+    assert runs["map"][0] != runs["ml"][0]  # different infill proposals
