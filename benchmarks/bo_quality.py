@@ -21,7 +21,11 @@ defaults before the MAP change; ``bo_ml_mlrmbo`` is the full mlrMBO setting), ``
 (EQI on the latent sd), ``bo_map_noise_prior_only`` (ablation: flat θ prior), ``bo_sklearn`` /
 ``bo_sklearn_latent_sd`` (sklearn ARD Matérn kernel, its own ML fit), ``random``, ``tpe``,
 ``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
-reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``.
+reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``;
+``--cache benchmarks/results/bo_quality_baselines.json`` reuses the baselines' scores (they depend
+only on the seed's problem and noise stream; Optuna's GP costs ~19 CPU s per run) and
+``--seed-start 100`` runs a fresh seed range. ``benchmarks/bo_quality_table.py`` prints the
+Markdown tables of docs/bo.md from the ``--json`` files.
 """
 
 from __future__ import annotations
