@@ -9,7 +9,9 @@ substitute for one another):
   mean by generalised least squares, homoscedastic nugget τ² via ``α = σ²/(σ²+τ²)`` with the total
   variance ``v = σ²+τ²`` concentrated out of the likelihood, ``θ_j ∈ [1e-10, 2·range_j]``,
   ``α ∈ [0, 1−1e-8]``; ~20 random starts evaluated in one batch, the best refined by L-BFGS-B with
-  the analytic gradient.
+  the analytic gradient. With ``prior=GPPrior(...)`` the same search maximises likelihood × weak
+  log-normal priors on θ and on τ²/σ² (MAP; the engine's default, ``BOConfig.gp_fit="map"`` —
+  a deliberate deviation from DiceKriging, see docs/bo.md).
 - :class:`SklearnARDGP` (``kernel="sklearn_ard_matern"``): scikit-learn's
   ``GaussianProcessRegressor`` with ``ConstantKernel · Matern(ARD, nu=1.5) + WhiteKernel`` — a
   Matérn of one scaled distance, not a product over dimensions.
