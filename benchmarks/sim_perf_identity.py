@@ -1,0 +1,166 @@
+"""Bit-identity check for simulator speed-ups: record or compare a fingerprint of evaluations.
+
+A speed-up of the simulator must not change any score (docs/simulator.md, "Simulator version").
+This script runs a fixed list of evaluations and records, per evaluation, the full
+``EvalOutcome`` (timings removed), a SHA-256 of every height map the pipeline was given (noise
+included: it covers the rasteriser, the RNG draws and their order), the chosen candidate of
+every attempt as exact hex floats, and the final pose of every heap object as hex floats (it
+covers the physics). Record on the reference tree, then compare on the changed tree:
+
+    cd /work/main && python /path/to/benchmarks/sim_perf_identity.py --record /tmp/ref.json [--quick]
+    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick]
+
+The script imports the simulator of the current working directory (``sys.path[0] = cwd``), so
+the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
+difference and says where. ``--quick`` runs the 4 cases of the regression test
+``tests/worker/sim/test_sim_identity.py`` (which compares with a committed fixture).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, os.getcwd())
+
+from shared import catalogue as C  # noqa: E402
+from shared.evaluation import EvalRequest, SimSettings  # noqa: E402
+from shared.space import DEFAULT_SPACE  # noqa: E402
+
+#: (object, point index (0 = default point, k > 0 = k-th random point), seed, attempts, n_instances)
+QUICK_CASES = [
+    ("box_small", 0, 1, 6, 6),
+    ("hammer_large", 1, 2, 6, 6),
+    ("ball", 2, 0, 6, 6),
+    ("bottle_flat", 3, 4, 6, 6),
+]
+
+
+def full_cases() -> list[tuple[str, int, int, int, int]]:
+    """Every catalogue object at the default point (seed 0, full settings) plus random points."""
+    cases = [(name, 0, 0, 15, 10) for name in C.names()]
+    for k, name in enumerate(["elbow_large", "pipe_long", "hammer_small", "bottle_round", "ring_large", "cross"]):
+        cases.append((name, 1 + k % 4, 3 + k, 15, 10))
+        cases.append((name, 1 + (k + 2) % 4, 7 + k, 15, 10))
+    return cases + QUICK_CASES
+
+
+def point(index: int) -> dict[str, float]:
+    """The default point (0) or the ``index``-th of 4 fixed random points of the default box."""
+    from worker.sim import DEFAULT_POINT
+
+    if index == 0:
+        return dict(DEFAULT_POINT)
+    rng = np.random.default_rng(12345)
+    us = rng.uniform(size=(4, DEFAULT_SPACE.dim))
+    return DEFAULT_SPACE.array_to_point(DEFAULT_SPACE.from_unit(us[index - 1]))
+
+
+def _hex(xs) -> list[str]:
+    return [float(x).hex() for x in xs]
+
+
+def fingerprint(case: tuple[str, int, int, int, int]) -> dict:
+    """Run one evaluation with hooks that only observe, and return its fingerprint."""
+    import importlib
+
+    E = importlib.import_module("worker.sim.evaluate")  # the package re-exports a function of that name
+    W = importlib.import_module("worker.sim.world")
+    from worker.sim.assets import cache_dir, prepare_assets
+
+    name, pidx, seed, attempts, n = case
+    settings = SimSettings(attempts=attempts, n_instances=n)
+    mesh = C.write_mesh(name, cache_dir() / "meshes")
+    prepare_assets(mesh, settings.max_convex_pieces)
+    frames: list[str] = []
+    picks: list[list[str]] = []
+    poses: list[list[str]] = []
+    orig_render, orig_close, orig_detect = W.BinWorld.render_height_mm, W.BinWorld.close, E.detect
+
+    def render(self, *a, **k):
+        out = orig_render(self, *a, **k)
+        h = out[0] if isinstance(out, tuple) else out
+        frames.append(hashlib.sha256(np.ascontiguousarray(h, dtype=np.float64).tobytes()).hexdigest()[:16])
+        return out
+
+    def close(self):
+        if not poses:
+            for b in self.bodies:
+                p, q = self.client.getBasePositionAndOrientation(b)
+                poses.append(_hex((*p, *q)))
+        return orig_close(self)
+
+    def detect(*a, **k):
+        det = orig_detect(*a, **k)
+        c = det.best
+        picks.append([] if c is None else _hex((c.x_mm, c.y_mm, c.yaw_rad, c.top_mm, c.grasp_mm, c.rank)))
+        return det
+
+    W.BinWorld.render_height_mm, W.BinWorld.close, E.detect = render, close, detect
+    try:
+        out = E.evaluate(EvalRequest(object_name=name, params=point(pidx), seed=seed, settings=settings),
+                         C.get(name), mesh)
+    finally:
+        W.BinWorld.render_height_mm, W.BinWorld.close, E.detect = orig_render, orig_close, orig_detect
+    d = out.model_dump(mode="json", exclude={"cpu_s", "wall_s"})
+    for a in d["attempts"]:
+        a.pop("wall_s")
+    return {"case": list(case), "outcome": d, "frames": frames, "picks": picks, "final_poses": poses,
+            "cpu_s": out.cpu_s}
+
+
+def compare(ref: dict, got: dict) -> str | None:
+    """The first difference between two fingerprints (None when identical)."""
+    for key in ("outcome", "frames", "picks", "final_poses"):
+        if ref[key] != got[key]:
+            if key == "frames":
+                i = next((i for i, (a, b) in enumerate(zip(ref[key], got[key])) if a != b), min(len(ref[key]), len(got[key])))
+                return f"{key} differ from frame {i} on ({len(ref[key])} vs {len(got[key])} frames)"
+            return f"{key} differ: {json.dumps(ref[key])[:300]} vs {json.dumps(got[key])[:300]}"
+    return None
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    g = ap.add_mutually_exclusive_group(required=True)
+    g.add_argument("--record", type=Path)
+    g.add_argument("--compare", type=Path)
+    ap.add_argument("--quick", action="store_true", help="only the regression test's 4 small cases")
+    args = ap.parse_args()
+    cases = QUICK_CASES if args.quick else full_cases()
+    if args.record:
+        res = []
+        for case in cases:
+            res.append(fingerprint(case))
+            print(case, res[-1]["outcome"]["score"], f"{res[-1]['cpu_s']:.2f} s", flush=True)
+        args.record.write_text(json.dumps(res, indent=1) + "\n")
+        print(f"recorded {len(res)} evaluations in {args.record}")
+        return
+    ref = {tuple(r["case"]): r for r in json.loads(args.compare.read_text())}
+    bad = 0
+    cpu_ref, cpu_new = 0.0, 0.0
+    for case in cases:
+        if tuple(case) not in ref:
+            print(f"{case}: not in the reference file")
+            bad += 1
+            continue
+        got = fingerprint(case)
+        diff = compare(ref[tuple(case)], got)
+        cpu_ref += ref[tuple(case)].get("cpu_s", 0.0)
+        cpu_new += got["cpu_s"]
+        print(f"{case}: {'IDENTICAL' if diff is None else 'DIFFERENT: ' + diff} "
+              f"(score {got['outcome']['score']}, {len(got['frames'])} frames, cpu {got['cpu_s']:.2f} s)", flush=True)
+        bad += diff is not None
+    print(f"{len(cases) - bad} of {len(cases)} evaluations identical (CPU s total: reference run {cpu_ref:.1f}, "
+          f"this run {cpu_new:.1f}; not paired)")
+    sys.exit(1 if bad else 0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""Speed-ups of the simulator must not change scores: compare evaluations with a fixture.
+
+``data/sim_v2_identity.json`` was recorded with ``benchmarks/sim_perf_identity.py --record
+--quick`` on main at 7cd1870 (simulator version 2), before the rasteriser/pipeline speed-ups.
+Each case compares the full outcome (per-attempt statuses, reasons, simulated times), a hash of
+every height map the pipeline saw, the chosen grasp of every attempt and the final heap poses as
+exact floats. A difference means scores moved: bump ``SIM_VERSION`` (and re-record) only if that
+is intended.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve().parent
+SCRIPT = HERE.parents[2] / "benchmarks" / "sim_perf_identity.py"
+FIXTURE = json.loads((HERE / "data" / "sim_v2_identity.json").read_text())
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("sim_perf_identity", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("BOFARM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def test_the_fixture_covers_the_quick_cases() -> None:
+    mod = _script()
+    assert [tuple(r["case"]) for r in FIXTURE] == [tuple(c) for c in mod.QUICK_CASES]
+    # the cases exercise grasps that deliver, drop and miss, not just empty heaps
+    statuses = {a["status"] for r in FIXTURE for a in r["outcome"]["attempts"]}
+    assert {"delivered", "dropped", "missed"} <= statuses
+
+
+@pytest.mark.parametrize("index", range(len(FIXTURE)), ids=[r["case"][0] for r in FIXTURE])
+def test_evaluation_is_bit_identical_to_the_recorded_one(index: int) -> None:
+    mod = _script()
+    ref = FIXTURE[index]
+    got = mod.fingerprint(tuple(ref["case"]))
+    assert len(got["frames"]) == len(ref["outcome"]["attempts"])
+    assert mod.compare(ref, got) is None, mod.compare(ref, got)
