@@ -139,15 +139,38 @@ def _finger_footprint_max(
     clo, chi = max(0, int(c0 - rad)), min(w, int(c0 + rad) + 2)
     if rlo >= rhi or clo >= chi:  # the finger is outside the image: outside the bin, blocked
         return math.inf
-    rr, cc = np.mgrid[rlo:rhi, clo:chi]
-    wx = geo.x0_mm + (cc + 0.5) * geo.px_mm - fx
-    wy = geo.y0_mm - (rr + 0.5) * geo.px_mm - fy
+    # pixel-centre coordinates as a row (x) and a column (y); broadcasting gives every pixel of
+    # the box the same arithmetic as full (rows, cols) grids would
+    wx = geo.x0_mm + (np.arange(clo, chi)[None, :] + 0.5) * geo.px_mm - fx
+    wy = geo.y0_mm - (np.arange(rlo, rhi)[:, None] + 0.5) * geo.px_mm - fy
     a = wx * ux + wy * uy
     b = wx * vx + wy * vy
     inside = (np.abs(a) <= half_t) & (np.abs(b) <= half_w)
     if not inside.any():
         return math.inf
-    return float(height[rr[inside], cc[inside]].max())
+    return float(height[rlo:rhi, clo:chi][inside].max())
+
+
+#: per image grid (x0, y0, px, centre, h, w): pixel-centre world x, y and distance from the
+#: centre, ``(H, W)`` each (mm); a handful of entries (one per camera), computed once
+_GRIDS: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _grid(geo: ImageGeometry, h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(xw, yw, dist_c)`` of the pixel centres of an ``(h, w)`` image on ``geo``'s grid."""
+    key = (geo.x0_mm, geo.y0_mm, geo.px_mm, geo.centre_mm, h, w)
+    hit = _GRIDS.get(key)
+    if hit is None:
+        rr, cc = np.mgrid[0:h, 0:w]
+        xw = geo.x0_mm + (cc + 0.5) * geo.px_mm
+        yw = geo.y0_mm - (rr + 0.5) * geo.px_mm
+        dist_c = np.hypot(xw - geo.centre_mm[0], yw - geo.centre_mm[1])
+        for arr in (xw, yw, dist_c):
+            arr.flags.writeable = False
+        if len(_GRIDS) >= 8:
+            _GRIDS.clear()
+        hit = _GRIDS[key] = (xw, yw, dist_c)
+    return hit
 
 
 def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
@@ -168,10 +191,7 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     px = geo.px_mm
     smoothed = ndimage.gaussian_filter(height_mm, sigma=params.smoothing_mm / px, mode="nearest")
     h, w = smoothed.shape
-    rr, cc = np.mgrid[0:h, 0:w]
-    xw = geo.x0_mm + (cc + 0.5) * px
-    yw = geo.y0_mm - (rr + 0.5) * px
-    dist_c = np.hypot(xw - geo.centre_mm[0], yw - geo.centre_mm[1])
+    xw, yw, dist_c = _grid(geo, h, w)
     search = geo.roi & (dist_c <= params.search_radius_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
     win_px = params.window_mm / px
     # maxima within the grasp window (outside-ROI pixels count, so a peak beside a wall is a peak)
@@ -193,13 +213,14 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     rejected: list[tuple[float, float, str]] = []
     for r, c in kept:
         top = float(smoothed[r, c])
-        band = (smoothed >= top - params.band_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
         r0, r1 = max(0, int(r - win_px) - 1), min(h, int(r + win_px) + 2)
         c0, c1 = max(0, int(c - win_px) - 1), min(w, int(c + win_px) + 2)
-        sub_band = band[r0:r1, c0:c1]
+        sub = smoothed[r0:r1, c0:c1]  # the band is only needed around the peak
+        sub_band = (sub >= top - params.band_mm) & (sub > MIN_OBJECT_HEIGHT_MM)
         labels, _ = ndimage.label(sub_band)
         lab = labels[r - r0, c - c0]
-        win = (labels == lab) & (((rr[r0:r1, c0:c1] - r) ** 2 + (cc[r0:r1, c0:c1] - c) ** 2) <= win_px * win_px)
+        d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
+        win = (labels == lab) & (d2 <= win_px * win_px)
         px_x = xw[r0:r1, c0:c1][win]
         px_y = yw[r0:r1, c0:c1][win]
         pwx, pwy = geo.pixel_to_world(r, c)
@@ -224,7 +245,7 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
             rejected.append((cx, cy, f"finger collision ({foot:.0f} mm > {limit:.0f} mm)"))
             continue
         clearance = limit - foot
-        flat = float(smoothed[r0:r1, c0:c1][win].std())
+        flat = float(sub[win].std())
         rank = top + 0.5 * min(clearance, 20.0) - flat
         cands.append(Candidate(cx, cy, yaw, top, grasp, params.opening_mm, clearance, flat, rank, (r, c)))
     cands.sort(key=lambda k: (-k.rank, k.peak_rc))

@@ -39,6 +39,11 @@ def rasterize_max(
     ``tris_mm: (T, 3, 3)`` world-frame triangle vertices in mm; only up-facing ones (normal
     z > 0) are drawn (a closed mesh's top surface is made of them). ``out: (H, W)`` is updated
     in place with ``max(out, z)`` at every pixel centre inside a triangle.
+
+    Every pixel's value is computed with exactly the arithmetic of simulator version 2's
+    rasteriser (``tests/worker/sim/test_raster.py`` keeps that version as the reference and
+    checks bit-identity): the differences ``u_i - pu`` and ``v_i - pv`` are computed once per
+    (triangle, column) and (triangle, row) instead of once per pixel, which gives the same floats.
     """
     h, w = shape
     t = np.asarray(tris_mm, dtype=float)
@@ -47,46 +52,88 @@ def rasterize_max(
     # pixel-space coordinates: column u, row v (v grows downwards, as y decreases)
     u = (t[:, :, 0] - x0_mm) / px_mm - 0.5
     v = (y0_mm - t[:, :, 1]) / px_mm - 0.5
-    z = t[:, :, 2]
     # up-facing in world (x, y) <=> clockwise in (u, v) because v is flipped
     area = (u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0]) - (u[:, 2] - u[:, 0]) * (v[:, 1] - v[:, 0])
-    keep = area < -1e-9
-    u, v, z, area = u[keep], v[keep], z[keep], area[keep]
-    if len(u) == 0:
+    sel = np.flatnonzero(area < -1e-9)
+    if len(sel) == 0:
         return out
-    cmin = np.clip(np.ceil(u.min(axis=1)), 0, w - 1).astype(np.int64)
-    cmax = np.clip(np.floor(u.max(axis=1)), 0, w - 1).astype(np.int64)
-    rmin = np.clip(np.ceil(v.min(axis=1)), 0, h - 1).astype(np.int64)
-    rmax = np.clip(np.floor(v.max(axis=1)), 0, h - 1).astype(np.int64)
+    take = np.take
+    area = take(area, sel)
+    u0, u1, u2 = take(u[:, 0], sel), take(u[:, 1], sel), take(u[:, 2], sel)
+    v0, v1, v2 = take(v[:, 0], sel), take(v[:, 1], sel), take(v[:, 2], sel)
+    umin, umax = np.minimum(np.minimum(u0, u1), u2), np.maximum(np.maximum(u0, u1), u2)
+    vmin, vmax = np.minimum(np.minimum(v0, v1), v2), np.maximum(np.maximum(v0, v1), v2)
+    # np.clip(x, lo, hi) == minimum(maximum(x, lo), hi), without clip's overhead
+    cmin = np.minimum(np.maximum(np.ceil(umin), 0), w - 1).astype(np.int64)
+    cmax = np.minimum(np.maximum(np.floor(umax), 0), w - 1).astype(np.int64)
+    rmin = np.minimum(np.maximum(np.ceil(vmin), 0), h - 1).astype(np.int64)
+    rmax = np.minimum(np.maximum(np.floor(vmax), 0), h - 1).astype(np.int64)
     bw = cmax - cmin + 1
     bh = rmax - rmin + 1
     # near-vertical slivers (projected area tiny next to their bounding box) add nothing the
     # neighbouring faces do not draw, but cost their whole box: skip them
     ok = (bw > 0) & (bh > 0) & ((np.abs(area) >= 0.1 * bw * bh) | (bw * bh <= 4))
-    ok &= (bw > 0) & (u.max(axis=1) >= 0) & (u.min(axis=1) <= w - 1) & (v.max(axis=1) >= 0) & (
-        v.min(axis=1) <= h - 1)
-    u, v, z, area, cmin, rmin, bw, bh = u[ok], v[ok], z[ok], area[ok], cmin[ok], rmin[ok], bw[ok], bh[ok]
-    n = bw * bh
-    total = int(n.sum())
-    if total == 0:
+    ok &= (umax >= 0) & (umin <= w - 1) & (vmax >= 0) & (vmin <= h - 1)
+    s = np.flatnonzero(ok)
+    nt = len(s)
+    if nt == 0:
         return out
-    tri = np.repeat(np.arange(len(n)), n)
-    start = np.repeat(np.cumsum(n) - n, n)
-    k = np.arange(total) - start
-    cc = cmin[tri] + k % bw[tri]
-    rr = rmin[tri] + k // bw[tri]
-    pu = cc.astype(float)
-    pv = rr.astype(float)
-    u0, u1, u2 = u[tri, 0], u[tri, 1], u[tri, 2]
-    v0, v1, v2 = v[tri, 0], v[tri, 1], v[tri, 2]
-    # barycentric weights from edge functions (normalised by the signed area)
-    a = area[tri]
-    w0 = ((u1 - pu) * (v2 - pv) - (u2 - pu) * (v1 - pv)) / a
-    w1 = ((u2 - pu) * (v0 - pv) - (u0 - pu) * (v2 - pv)) / a
-    w2 = 1.0 - w0 - w1
-    inside = (w0 >= -1e-9) & (w1 >= -1e-9) & (w2 >= -1e-9)
-    zz = w0 * z[tri, 0] + w1 * z[tri, 1] + w2 * z[tri, 2]
-    np.maximum.at(out, (rr[inside], cc[inside]), zz[inside])
+    bw, bh, cmin, rmin, area = bw[s], bh[s], cmin[s], rmin[s], area[s]
+    u0, u1, u2, v0, v1, v2 = u0[s], u1[s], u2[s], v0[s], v1[s], v2[s]
+    sel = sel[s]
+    z0, z1, z2 = take(t[:, 0, 2], sel), take(t[:, 1, 2], sel), take(t[:, 2, 2], sel)
+    # the rows of every triangle's box ("row pairs") and its columns ("column pairs")
+    bh_start = np.cumsum(bh) - bh
+    nr = int(bh_start[-1] + bh[-1])
+    row_tri = np.repeat(np.arange(nt), bh)
+    row_r = np.arange(nr) + np.repeat(rmin - bh_start, bh)
+    bw_start = np.cumsum(bw) - bw
+    nc = int(bw_start[-1] + bw[-1])
+    col_tri = np.repeat(np.arange(nt), bw)
+    col_c = np.arange(nc) + np.repeat(cmin - bw_start, bw)
+    pv = row_r.astype(float)
+    pu = col_c.astype(float)
+    dv0, dv1, dv2 = take(v0, row_tri) - pv, take(v1, row_tri) - pv, take(v2, row_tri) - pv
+    du0, du1, du2 = take(u0, col_tri) - pu, take(u1, col_tri) - pu, take(u2, col_tri) - pu
+    # the pixels: every row pair times its triangle's columns (pixel p of row pair j is column
+    # pair bw_start[tri] + (p - pstart[j]))
+    row_bw = take(bw, row_tri)
+    pstart = np.cumsum(row_bw) - row_bw
+    npx = int(pstart[-1] + row_bw[-1])
+    pix_row = np.repeat(np.arange(nr), row_bw)
+    pix_col = np.arange(npx) + np.repeat(take(bw_start, row_tri) - pstart, row_bw)
+    p_du0, p_du1, p_du2 = take(du0, pix_col), take(du1, pix_col), take(du2, pix_col)
+    p_dv0, p_dv1, p_dv2 = take(dv0, pix_row), take(dv1, pix_row), take(dv2, pix_row)
+    a = take(take(area, row_tri), pix_row)
+    # barycentric weights from edge functions (normalised by the signed area):
+    # w0 = ((u1 - pu) * (v2 - pv) - (u2 - pu) * (v1 - pv)) / a, in place (same operations)
+    w0 = p_du1 * p_dv2
+    w0 -= np.multiply(p_du2, p_dv1, out=p_dv1)
+    w0 /= a
+    # w1 = ((u2 - pu) * (v0 - pv) - (u0 - pu) * (v2 - pv)) / a
+    w1 = np.multiply(p_du2, p_dv0, out=p_du2)
+    w1 -= np.multiply(p_du0, p_dv2, out=p_dv2)
+    w1 /= a
+    w2 = np.subtract(1.0, w0, out=a)  # 1 - w0 - w1
+    w2 -= w1
+    inside = w0 >= -1e-9
+    inside &= w1 >= -1e-9
+    inside &= w2 >= -1e-9
+    k = np.flatnonzero(inside)
+    # heights only where inside: w0 * z0 + w1 * z1 + w2 * z2
+    pr = take(pix_row, k)
+    zt = take(row_tri, pr)
+    zz = take(w0, k) * take(z0, zt)
+    zz += take(w1, k) * take(z1, zt)
+    zz += take(w2, k) * take(z2, zt)
+    # flat index into out: row * stride + cmin + (p - pstart[row pair]) (max is order-free)
+    ow = out.shape[1]
+    flat = take(row_r * ow + take(cmin, row_tri) - pstart, pr)
+    flat += k
+    if out.flags.c_contiguous:
+        np.maximum.at(out.reshape(-1), flat, zz)  # 1-D ufunc.at: numpy's fast path
+    else:
+        np.maximum.at(out, np.unravel_index(flat, out.shape), zz)
     return out
 
 
@@ -104,10 +151,14 @@ def rasterize_box(
     t = np.asarray(tris_mm, dtype=float)
     if t.size == 0:
         return None
-    u = (t[:, :, 0] - x0_mm) / px_mm - 0.5
-    v = (y0_mm - t[:, :, 1]) / px_mm - 0.5
-    c0, c1 = max(0, int(np.floor(u.min()))), min(w, int(np.ceil(u.max())) + 1)
-    r0, r1 = max(0, int(np.floor(v.min()))), min(h, int(np.ceil(v.max())) + 1)
+    # the footprint in pixel space, from the extreme coordinates: x -> (x - x0) / px - 0.5 and
+    # y -> (y0 - y) / px - 0.5 are monotonic in floating point too, so these are exactly the
+    # min / max of the per-vertex (u, v) (the extreme y gives the opposite extreme of v)
+    xs, ys = t[:, :, 0], t[:, :, 1]
+    umin, umax = (xs.min() - x0_mm) / px_mm - 0.5, (xs.max() - x0_mm) / px_mm - 0.5
+    vmin, vmax = (y0_mm - ys.max()) / px_mm - 0.5, (y0_mm - ys.min()) / px_mm - 0.5
+    c0, c1 = max(0, int(np.floor(umin))), min(w, int(np.ceil(umax)) + 1)
+    r0, r1 = max(0, int(np.floor(vmin))), min(h, int(np.ceil(vmax)) + 1)
     if c0 >= c1 or r0 >= r1:
         return None
     # the sub-grid of pixels (r0.., c0..) is the full grid shifted by (c0, r0) pixels
