@@ -30,6 +30,27 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     )
 
 
+def posed_vertices(verts_mm: np.ndarray, pos_m, quat) -> np.ndarray:
+    """``verts_mm: (V, 3)`` body-frame vertices (mm) at the pose ``(pos_m, quat)`` of
+    ``getBasePositionAndOrientation`` (m; x, y, z, w) -> ``(V, 3)`` world-frame vertices (mm).
+
+    The same floats as ``matmul(verts[None], quat_to_matrix([quat]).transpose(0, 2, 1)) +
+    [pos] * 1000`` (simulator version 2): the rotation matrix's entries are the same expressions
+    on Python floats, the product is the same ``matmul`` call, and the translation is added per
+    column (an ``(V, 3) + (3,)`` broadcast runs an inner loop of length 3: several times slower).
+    """
+    x, y, z, w = (float(c) for c in quat)
+    rot = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    out = np.matmul(verts_mm[None, :, :], rot[None].transpose(0, 2, 1))[0]
+    for k in range(3):
+        out[:, k] += float(pos_m[k]) * 1000.0
+    return out
+
+
 def rasterize_max(
     tris_mm: np.ndarray, shape: tuple[int, int], x0_mm: float, y0_mm: float, px_mm: float,
     out: np.ndarray,
@@ -49,18 +70,19 @@ def rasterize_max(
     t = np.asarray(tris_mm, dtype=float)
     if t.size == 0:
         return out
-    # pixel-space coordinates: column u, row v (v grows downwards, as y decreases)
-    u = (t[:, :, 0] - x0_mm) / px_mm - 0.5
-    v = (y0_mm - t[:, :, 1]) / px_mm - 0.5
+    # pixel-space coordinates: column u, row v (v grows downwards, as y decreases); computed
+    # on 1-D views (elementwise on a (T, 3) view numpy runs an inner loop of length 3: slow)
+    flat_v = t.reshape(-1, 3)
+    u = ((flat_v[:, 0] - x0_mm) / px_mm - 0.5).reshape(-1, 3)
+    v = ((y0_mm - flat_v[:, 1]) / px_mm - 0.5).reshape(-1, 3)
     # up-facing in world (x, y) <=> clockwise in (u, v) because v is flipped
     area = (u[:, 1] - u[:, 0]) * (v[:, 2] - v[:, 0]) - (u[:, 2] - u[:, 0]) * (v[:, 1] - v[:, 0])
     sel = np.flatnonzero(area < -1e-9)
     if len(sel) == 0:
         return out
-    take = np.take
-    area = take(area, sel)
-    u0, u1, u2 = take(u[:, 0], sel), take(u[:, 1], sel), take(u[:, 2], sel)
-    v0, v1, v2 = take(v[:, 0], sel), take(v[:, 1], sel), take(v[:, 2], sel)
+    area = area.take(sel)
+    u0, u1, u2 = u[:, 0].take(sel), u[:, 1].take(sel), u[:, 2].take(sel)
+    v0, v1, v2 = v[:, 0].take(sel), v[:, 1].take(sel), v[:, 2].take(sel)
     umin, umax = np.minimum(np.minimum(u0, u1), u2), np.maximum(np.maximum(u0, u1), u2)
     vmin, vmax = np.minimum(np.minimum(v0, v1), v2), np.maximum(np.maximum(v0, v1), v2)
     # np.clip(x, lo, hi) == minimum(maximum(x, lo), hi), without clip's overhead
@@ -81,30 +103,30 @@ def rasterize_max(
     bw, bh, cmin, rmin, area = bw[s], bh[s], cmin[s], rmin[s], area[s]
     u0, u1, u2, v0, v1, v2 = u0[s], u1[s], u2[s], v0[s], v1[s], v2[s]
     sel = sel[s]
-    z0, z1, z2 = take(t[:, 0, 2], sel), take(t[:, 1, 2], sel), take(t[:, 2, 2], sel)
+    z0, z1, z2 = t[:, 0, 2].take(sel), t[:, 1, 2].take(sel), t[:, 2, 2].take(sel)
     # the rows of every triangle's box ("row pairs") and its columns ("column pairs")
-    bh_start = np.cumsum(bh) - bh
+    bh_start = bh.cumsum() - bh
     nr = int(bh_start[-1] + bh[-1])
-    row_tri = np.repeat(np.arange(nt), bh)
-    row_r = np.arange(nr) + np.repeat(rmin - bh_start, bh)
-    bw_start = np.cumsum(bw) - bw
+    row_tri = np.arange(nt).repeat(bh)
+    row_r = np.arange(nr) + (rmin - bh_start).repeat(bh)
+    bw_start = bw.cumsum() - bw
     nc = int(bw_start[-1] + bw[-1])
-    col_tri = np.repeat(np.arange(nt), bw)
-    col_c = np.arange(nc) + np.repeat(cmin - bw_start, bw)
+    col_tri = np.arange(nt).repeat(bw)
+    col_c = np.arange(nc) + (cmin - bw_start).repeat(bw)
     pv = row_r.astype(float)
     pu = col_c.astype(float)
-    dv0, dv1, dv2 = take(v0, row_tri) - pv, take(v1, row_tri) - pv, take(v2, row_tri) - pv
-    du0, du1, du2 = take(u0, col_tri) - pu, take(u1, col_tri) - pu, take(u2, col_tri) - pu
+    dv0, dv1, dv2 = v0.take(row_tri) - pv, v1.take(row_tri) - pv, v2.take(row_tri) - pv
+    du0, du1, du2 = u0.take(col_tri) - pu, u1.take(col_tri) - pu, u2.take(col_tri) - pu
     # the pixels: every row pair times its triangle's columns (pixel p of row pair j is column
     # pair bw_start[tri] + (p - pstart[j]))
-    row_bw = take(bw, row_tri)
-    pstart = np.cumsum(row_bw) - row_bw
+    row_bw = bw.take(row_tri)
+    pstart = row_bw.cumsum() - row_bw
     npx = int(pstart[-1] + row_bw[-1])
-    pix_row = np.repeat(np.arange(nr), row_bw)
-    pix_col = np.arange(npx) + np.repeat(take(bw_start, row_tri) - pstart, row_bw)
-    p_du0, p_du1, p_du2 = take(du0, pix_col), take(du1, pix_col), take(du2, pix_col)
-    p_dv0, p_dv1, p_dv2 = take(dv0, pix_row), take(dv1, pix_row), take(dv2, pix_row)
-    a = take(take(area, row_tri), pix_row)
+    pix_row = np.arange(nr).repeat(row_bw)
+    pix_col = np.arange(npx) + (bw_start.take(row_tri) - pstart).repeat(row_bw)
+    p_du0, p_du1, p_du2 = du0.take(pix_col), du1.take(pix_col), du2.take(pix_col)
+    p_dv0, p_dv1, p_dv2 = dv0.take(pix_row), dv1.take(pix_row), dv2.take(pix_row)
+    a = area.take(row_tri).take(pix_row)
     # barycentric weights from edge functions (normalised by the signed area):
     # w0 = ((u1 - pu) * (v2 - pv) - (u2 - pu) * (v1 - pv)) / a, in place (same operations)
     w0 = p_du1 * p_dv2
@@ -121,14 +143,14 @@ def rasterize_max(
     inside &= w2 >= -1e-9
     k = np.flatnonzero(inside)
     # heights only where inside: w0 * z0 + w1 * z1 + w2 * z2
-    pr = take(pix_row, k)
-    zt = take(row_tri, pr)
-    zz = take(w0, k) * take(z0, zt)
-    zz += take(w1, k) * take(z1, zt)
-    zz += take(w2, k) * take(z2, zt)
+    pr = pix_row.take(k)
+    zt = row_tri.take(pr)
+    zz = w0.take(k) * z0.take(zt)
+    zz += w1.take(k) * z1.take(zt)
+    zz += w2.take(k) * z2.take(zt)
     # flat index into out: row * stride + cmin + (p - pstart[row pair]) (max is order-free)
     ow = out.shape[1]
-    flat = take(row_r * ow + take(cmin, row_tri) - pstart, pr)
+    flat = (row_r * ow + cmin.take(row_tri) - pstart).take(pr)
     flat += k
     if out.flags.c_contiguous:
         np.maximum.at(out.reshape(-1), flat, zz)  # 1-D ufunc.at: numpy's fast path
@@ -154,7 +176,7 @@ def rasterize_box(
     # the footprint in pixel space, from the extreme coordinates: x -> (x - x0) / px - 0.5 and
     # y -> (y0 - y) / px - 0.5 are monotonic in floating point too, so these are exactly the
     # min / max of the per-vertex (u, v) (the extreme y gives the opposite extreme of v)
-    xs, ys = t[:, :, 0], t[:, :, 1]
+    xs, ys = t.reshape(-1, 3)[:, 0], t.reshape(-1, 3)[:, 1]
     umin, umax = (xs.min() - x0_mm) / px_mm - 0.5, (xs.max() - x0_mm) / px_mm - 0.5
     vmin, vmax = (y0_mm - ys.max()) / px_mm - 0.5, (y0_mm - ys.min()) / px_mm - 0.5
     c0, c1 = max(0, int(np.floor(umin))), min(w, int(np.ceil(umax)) + 1)

@@ -430,7 +430,7 @@ class BinWorld:
         picture from the perspective camera (for people, not for the pipeline). Noise:
         Gaussian ``DEPTH_NOISE_MM`` sd from the world's RNG.
         """
-        from worker.sim.raster import quat_to_matrix, rasterize_box
+        from worker.sim.raster import posed_vertices, rasterize_box
 
         c = self.client
         geo = self.geometry
@@ -444,9 +444,7 @@ class BinWorld:
             pose = c.getBasePositionAndOrientation(b)
             hit = self._raster_cache.get(b)
             if hit is None or not self._pose_close(hit[0], pose):
-                pos = np.array([pose[0]], float) * 1000.0  # (1, 3)
-                rot = quat_to_matrix(np.array([pose[1]], float))  # (1, 3, 3)
-                verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]
+                verts = posed_vertices(self._mesh_v, pose[0], pose[1])  # (3T, 3) mm
                 tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
                 hit = (pose, rasterize_box(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm))
                 self._raster_cache[b] = hit

@@ -136,3 +136,19 @@ def test_rasterize_box_is_bit_identical_to_version_2_on_a_catalogue_mesh(tmp_pat
             assert a[0] == b[0]
             assert a[1].tobytes() == b[1].tobytes()
             assert np.isfinite(a[1]).sum() > 100
+
+
+def test_posed_vertices_are_bit_identical_to_version_2s_transform() -> None:
+    from worker.sim.raster import posed_vertices
+
+    rng = np.random.default_rng(3)
+    verts = rng.normal(0.0, 60.0, (3000, 3))
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        p = rng.normal(0.0, 0.2, 3)
+        pose = (tuple(float(x) for x in p), tuple(float(x) for x in q))  # as PyBullet returns it
+        pos = np.array([pose[0]], float) * 1000.0
+        rot = quat_to_matrix(np.array([pose[1]], float))
+        ref = (np.matmul(verts[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]).reshape(-1, 3)
+        assert posed_vertices(verts, pose[0], pose[1]).tobytes() == ref.tobytes()
