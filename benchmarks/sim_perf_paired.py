@@ -70,8 +70,11 @@ def main() -> None:
     from shared import catalogue as C
 
     base, new = Worker(Path(args.base).resolve()), Worker(HERE)
-    rows = ["| object | base CPU s median | this tree CPU s median | ratio | base score mean | this score mean |",
-            "|---|---|---|---|---|---|"]
+    import os
+
+    load0 = os.getloadavg()
+    rows = ["| object | base CPU s median | this tree CPU s median | ratio | base score mean | this score mean "
+            "| same score (seeds) |", "|---|---|---|---|---|---|---|"]
     mb, mn = [], []
     try:
         for name in args.objects or C.names():
@@ -87,15 +90,19 @@ def main() -> None:
             mn.append(cb)
             sa = np.mean([r["score"] for r in a if r["score"] is not None])
             sb = np.mean([r["score"] for r in b if r["score"] is not None])
-            row = f"| {name} | {ca:.2f} | {cb:.2f} | {cb / ca:.2f} | {sa:.1f} | {sb:.1f} |"
+            same = sum(ra["score"] == rb["score"] for ra, rb in zip(a, b))  # a[i], b[i]: seed i
+            row = f"| {name} | {ca:.2f} | {cb:.2f} | {cb / ca:.2f} | {sa:.1f} | {sb:.1f} | {same} of {len(a)} |"
             rows.append(row)
             print(row, flush=True)
     finally:
         base.close()
         new.close()
     rows.append(f"| **median of medians** | **{np.median(mb):.2f}** | **{np.median(mn):.2f}** | "
-                f"{np.median(mn) / np.median(mb):.2f} | | |")
+                f"{np.median(mn) / np.median(mb):.2f} | | | |")
+    load1 = os.getloadavg()
     print("\n".join(rows))
+    print(f"load average (1, 5, 15 min) at the start {load0[0]:.1f} {load0[1]:.1f} {load0[2]:.1f}, "
+          f"at the end {load1[0]:.1f} {load1[1]:.1f} {load1[2]:.1f}")
 
 
 if __name__ == "__main__":

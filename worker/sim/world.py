@@ -88,6 +88,29 @@ class StepClock:
             raise TimeLimitReached()
 
 
+#: PyBullet functions called thousands of times per evaluation (every step or every object)
+_HOT_CALLS = (
+    "stepSimulation", "getBasePositionAndOrientation", "getBaseVelocity", "changeConstraint",
+    "getContactPoints", "changeDynamics", "resetBasePositionAndOrientation", "resetBaseVelocity",
+    "setCollisionFilterPair", "getJointState", "resetJointState", "setJointMotorControl2",
+)
+
+
+def _bind_hot_calls(client) -> None:
+    """Bind ``client``'s hot PyBullet functions to its physics client id once.
+
+    ``BulletClient.__getattr__`` builds a new ``functools.partial(f, physicsClientId=id)`` on
+    every attribute access (~2 us, thousands of times per evaluation); storing the same partial
+    on the instance makes later look-ups plain attribute reads. The calls are unchanged.
+    """
+    import functools
+
+    import pybullet
+
+    for name in _HOT_CALLS:
+        client.__dict__[name] = functools.partial(getattr(pybullet, name), physicsClientId=client._client)
+
+
 @dataclass
 class GraspResult:
     """What happened to one executed grasp (see :meth:`BinWorld.execute_grasp`)."""
@@ -136,6 +159,7 @@ class BinWorld:
             from pybullet_utils import bullet_client
 
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        _bind_hot_calls(client)
         w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline))
         c = client
         c.resetSimulation()
@@ -497,10 +521,11 @@ class BinWorld:
     def _move(self, start, end, orn, duration: float, guard: bool = False) -> bool:
         """Move the gripper base along a straight line under physics; True if the guard tripped."""
         n = max(1, int(round(duration / self.settings.dt)))
-        s, e = np.asarray(start, float), np.asarray(end, float)
+        s, e = [float(x) for x in start], [float(x) for x in end]
         for k in range(1, n + 1):
-            p = s + (e - s) * (k / n)
-            self.client.changeConstraint(self.grip_cid, [float(x) for x in p], orn, maxForce=400)
+            f = k / n
+            p = [a + (b - a) * f for a, b in zip(s, e)]  # elementwise as s + (e - s) * f in numpy
+            self.client.changeConstraint(self.grip_cid, p, orn, maxForce=400)
             self.step()
             if guard and self._contact_force() > GUARD_FORCE:
                 return True
@@ -598,13 +623,13 @@ class BinWorld:
         # transport acceleration test: bang-bang along +x towards the deposit box
         half = TRANSPORT_TIME / 2
         n = int(round(half / self.settings.dt))
-        p0 = np.asarray(lifted, float)
+        p0 = [float(x) for x in lifted]
         for k in range(1, 2 * n + 1):
             t = k * self.settings.dt
             d = 0.5 * TRANSPORT_ACCEL * t * t if t <= half else (
                 TRANSPORT_ACCEL * half * half - 0.5 * TRANSPORT_ACCEL * (2 * half - t) ** 2)
-            p = p0 + np.array([d, 0.0, 0.0])
-            c.changeConstraint(self.grip_cid, [float(v) for v in p], orn, maxForce=400)
+            p = [p0[0] + d, p0[1] + 0.0, p0[2] + 0.0]  # elementwise as p0 + [d, 0, 0] in numpy
+            c.changeConstraint(self.grip_cid, p, orn, maxForce=400)
             self._step_carrying()
         self._step_carrying(int(0.05 / self.settings.dt))
         still = body in self._touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
