@@ -111,6 +111,37 @@ def _bind_hot_calls(client) -> None:
         client.__dict__[name] = functools.partial(getattr(pybullet, name), physicsClientId=client._client)
 
 
+#: the depth rasteriser's copy of a visual mesh, per file (path, size, mtime): computed once
+#: per process instead of once per evaluation (a few entries: one per object evaluated)
+_RASTER_MESHES: dict[tuple, tuple[np.ndarray, float]] = {}
+
+
+def _raster_mesh(visual_file) -> tuple[np.ndarray, float]:
+    """``(verts, radius)``: the visual mesh as unindexed triangles ``(3T, 3)`` in mm (body frame,
+    read-only, long edges split for the rasteriser) and its radius (mm) around the origin (COM)."""
+    import os
+
+    st = os.stat(visual_file)
+    key = (str(visual_file), st.st_size, st.st_mtime_ns)
+    hit = _RASTER_MESHES.get(key)
+    if hit is None:
+        import trimesh
+
+        from worker.sim.raster import split_long_edges
+
+        vm = trimesh.load(visual_file, force="mesh", process=False)
+        tris = np.asarray(vm.vertices, float)[np.asarray(vm.faces, np.int64)] * 1000.0  # (T, 3, 3) mm
+        tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
+        tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
+        verts = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
+        verts.flags.writeable = False
+        radius = float(np.linalg.norm(verts, axis=1).max())  # the origin is the COM
+        if len(_RASTER_MESHES) >= 32:
+            _RASTER_MESHES.clear()
+        hit = _RASTER_MESHES[key] = (verts, radius)
+    return hit
+
+
 @dataclass
 class GraspResult:
     """What happened to one executed grasp (see :meth:`BinWorld.execute_grasp`)."""
@@ -178,16 +209,7 @@ class BinWorld:
             fileNames=[str(f) for f in assets.hull_files],
         )
         w._vis = c.createVisualShape(pybullet.GEOM_MESH, fileName=str(assets.visual_file), rgbaColor=[0.8, 0.5, 0.2, 1])
-        import trimesh
-
-        from worker.sim.raster import split_long_edges
-
-        vm = trimesh.load(assets.visual_file, force="mesh", process=False)
-        tris = np.asarray(vm.vertices, float)[np.asarray(vm.faces, np.int64)] * 1000.0  # (T, 3, 3) mm
-        tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
-        tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
-        w._mesh_v = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
-        w._mesh_radius_mm = float(np.linalg.norm(w._mesh_v, axis=1).max())  # the origin is the COM
+        w._mesh_v, w._mesh_radius_mm = _raster_mesh(assets.visual_file)
         if w._col < 0 or w._vis < 0:
             from shared.errors import MeshError
 
