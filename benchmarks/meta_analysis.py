@@ -119,11 +119,13 @@ class Campaign:
 
 # ---------------------------------------------------------------- box helpers
 def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None,
-           rng: int | None = None) -> BoundsReduction:
-    """The paper's reducer on ``runs`` (default bounds), seeded as the product seeds it."""
+           rng: int | None = None, reference: str = "uniform") -> BoundsReduction:
+    """The paper's reducer on ``runs`` (default bounds), seeded as the product seeds it;
+    ``reference="sample"``: the permutation-calibrated uniformity test (option of the reducer)."""
     x, y = c.xy(runs)
     return reduce_bounds(DEFAULT_SPACE.to_unit(x), y if scores is None else scores, DEFAULT_SPACE,
-                         rng=reduction_seed(runs) if rng is None else rng, source_runs=runs)
+                         rng=reduction_seed(runs) if rng is None else rng, source_runs=runs,
+                         uniformity_reference=reference)
 
 
 def box_of(red: BoundsReduction) -> np.ndarray:
@@ -419,6 +421,38 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
         rows.append((label, fmt(rho), fmt(p, 3)))
     out += ["## E. What goes with the gain (Spearman over the 7 pairs; n = 7, indicative only)", "",
             md_table(["measure", "ρ with gain", "p"], rows), ""]
+
+    # ---- G. the option: uniformity test against the sampled points
+    rows = []
+    for t, s in pairs:
+        r = res[t]
+        red = reduce(c, r["srun"], reference="sample")
+        bx = box_of(red)
+        x, y = c.xy(r["srun"])
+        gen = np.random.default_rng(7)
+        cuts = [len(reduce(c, r["srun"], scores=gen.permutation(y), rng=1000 + i, reference="sample").changed)
+                for i in range(n_perm)]
+        own = [len(reduce(c, [a, b], reference="sample").changed) for a, b in combinations(c.run_ids(t, "none"), 2)]
+        own_cont = [float(inside(r["g"], box_of(reduce(c, [a, b], reference="sample"))).all(1).mean())
+                    for a, b in combinations(c.run_ids(t, "none"), 2)]
+        oracle = reduce(c, c.run_ids(t, "none"), reference="sample")
+        r["sample_contain"] = float(inside(r["g"], bx).all(1).mean())
+        rows.append((t, s, f"{len(r['red_s'].changed)} → {len(red.changed)}", ", ".join(red.changed) or "—",
+                     f"{pct(volume(r['bs']))} → {pct(volume(bx))}",
+                     f"{pct(r['contain_top'])} → {pct(r['sample_contain'])}",
+                     f"{int(inside(r['fin'], bx).all(1).sum())} of {len(r['fin'])}",
+                     f"{r['null_cuts']:.1f} → {np.mean(cuts):.1f}",
+                     f"{np.mean(own):.1f}, {pct(float(np.mean(own_cont)))}",
+                     f"{len(oracle.changed)}, {pct(float(inside(r['g'], box_of(oracle)).all(1).mean()))}"))
+    out += ["## G. Option `uniformity_reference=\"sample\"`: DvdM against random subsets of the source's own points", "",
+            md_table(["target", "source", "params cut (paper → sample)", "cut with sample reference",
+                      "box volume", f"target's top-{TOP_K} inside", "target's final points inside",
+                      f"cuts with shuffled scores (mean of {n_perm})",
+                      "target's own 2-run boxes: cuts, top-21 inside (mean of 15)",
+                      "oracle (6 runs): cuts, top-21 inside"], rows), "",
+            "`coordinator.meta.bounds.reduce_bounds(..., uniformity_reference=\"sample\")`: a parameter is cut only "
+            "when the best n points are less uniform than n points drawn at random from all N iterations of the "
+            "source (permutation p-value), so BO's uneven sampling is not mistaken for a good region.", ""]
 
     # ---- F. extra campaign: more known runs
     if extra is not None:

@@ -34,7 +34,7 @@ from numpy.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import stats
 
-from coordinator.meta.dvdm import dudewicz_van_der_meulen, dvdm_pvalue
+from coordinator.meta.dvdm import dudewicz_van_der_meulen, dvdm_pvalue, dvdm_subset_pvalue
 from shared import __version__
 from shared.errors import InsufficientDataError, MetaLearningError
 from shared.space import DEFAULT_SPACE, SearchSpace
@@ -52,6 +52,7 @@ __all__ = [
     "bounding_box_for_objects",
     "dudewicz_van_der_meulen",
     "dvdm_pvalue",
+    "dvdm_subset_pvalue",
     "min_iterations",
     "reduce_bounds",
     "reduce_bounds_for_object",
@@ -61,6 +62,9 @@ __all__ = [
 CODE_VERSION = f"bofarm-{__version__}/bounds-1"
 
 Decision = Literal["uniform-kept", "raise-lower", "lower-upper", "both", "degenerate-kept"]
+
+#: what the DvdM statistic of the best points is compared with (``reduce_bounds(uniformity_reference=)``)
+UniformityReference = Literal["uniform", "sample"]
 
 
 class BoundExtension(BaseModel):
@@ -192,6 +196,7 @@ def reduce_bounds(
     nrepl: int = 2000,
     min_best: int = 4,
     extension: BoundExtension | None = None,
+    uniformity_reference: UniformityReference = "uniform",
     source_object: str | None = None,
     source_runs: Sequence[str] = (),
 ) -> BoundsReduction:
@@ -203,6 +208,15 @@ def reduce_bounds(
     into (the bounds the source runs used). ``rng`` seeds the DvdM Monte Carlo (one generator for
     all parameters, used in ``space.names`` order). Raises :class:`InsufficientDataError` when
     ``floor(keep_fraction N) < min_best`` (the message says how many iterations are needed).
+
+    ``uniformity_reference``: ``"uniform"`` (the paper, default): a parameter is non-uniform when
+    its best points' DvdM statistic is unusual for n iid U(0, 1) values; ``"sample"`` (beyond
+    the paper): when it is unusual for n points drawn at random from *all N iterations*
+    (:func:`~coordinator.meta.dvdm.dvdm_subset_pvalue`), so that where the optimiser happened to
+    sample (BO infill clusters round each run's incumbent) is not mistaken for where the good
+    points are: only the selection by score counts. docs/reproduce.md measured that with the
+    paper's reference and N = 60 from 2 runs the reducer still cuts 3-7 of 9 parameters when the
+    scores are shuffled at random.
     """
     x = np.asarray(u, dtype=float)
     y = np.asarray(scores, dtype=float)
@@ -221,6 +235,9 @@ def reduce_bounds(
         raise MetaLearningError(f"need 0 <= q_low < q_high <= 100, got {q_low}, {q_high}")
     if min_best < 2:
         raise MetaLearningError("min_best must be at least 2 (the DvdM test needs 2 values)")
+    if uniformity_reference not in ("uniform", "sample"):
+        raise MetaLearningError(
+            f"uniformity_reference must be 'uniform' (the paper) or 'sample', got {uniformity_reference!r}")
     if extension is not None and not extension.hard_limits.contains_space(space):
         raise MetaLearningError("the extension's hard limits must contain the source space (same names)")
     n_total = x.shape[0]
@@ -239,7 +256,10 @@ def reduce_bounds(
     new_bounds: dict[str, tuple[float, float]] = {}
     for j, p in enumerate(space.parameters):
         xj = best[:, j]
-        h, p_dm = dvdm_pvalue(xj, nrepl, rng=gen)
+        if uniformity_reference == "uniform":
+            h, p_dm = dvdm_pvalue(xj, nrepl, rng=gen)
+        else:
+            h, p_dm = dvdm_subset_pvalue(xj, x[:, j], nrepl, rng=gen)
         uniform = not p_dm < alpha_dvdm
         ql, qh = (float(v) for v in np.percentile(xj, [q_low, q_high]))
         med = float(np.median(xj))
@@ -282,6 +302,7 @@ def reduce_bounds(
     thresholds = {"keep_fraction": keep_fraction, "alpha_dvdm": alpha_dvdm,
                   "alpha_wilcoxon": alpha_wilcoxon, "q_low": q_low, "q_high": q_high,
                   "nrepl": int(nrepl), "min_best": min_best, "percentile_method": "linear (R type 7)",
+                  "uniformity_reference": uniformity_reference,
                   "extension": extension.model_dump(mode="json") if extension else None}
     return BoundsReduction(
         space=SearchSpace.from_bounds(new_bounds), source_space=space, params=tuple(out),

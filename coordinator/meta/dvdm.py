@@ -85,3 +85,43 @@ def dvdm_pvalue(
         greater += int(np.count_nonzero(_statistic_sorted(z, mm) > h))
         done += r
     return h, greater / int(nrepl)
+
+
+def dvdm_subset_pvalue(
+    x: ArrayLike,
+    pool: ArrayLike,
+    nrepl: int = 2000,
+    *,
+    rng: np.random.Generator | int,
+    m: int | None = None,
+) -> tuple[float, float]:
+    """``(H, p)``: is the subset ``x: (n,)`` less uniform than a random n-subset of ``pool: (N,)``?
+
+    The reference distribution of H is that of ``nrepl`` random subsets of size n drawn without
+    replacement from ``pool`` (which should contain ``x``: e.g. ``x`` = the best n iterations of
+    a BO run, ``pool`` = all its N iterations). Unlike :func:`dvdm_pvalue` (reference: n iid
+    U(0, 1)), this does not call a sample non-uniform merely because the optimiser sampled
+    unevenly (BO infill points cluster round the incumbent): only the *selection by score*
+    can make it significant. Permutation p-value with the +1 correction,
+    ``p = (1 + #{H_subset >= H}) / (1 + nrepl)``, valid with ties (H = +inf on both sides).
+    """
+    a = _as_sample(x)
+    b = _as_sample(pool)
+    n, big_n = a.size, b.size
+    if n > big_n:
+        raise MetaLearningError(f"the subset ({n} values) cannot be larger than the pool ({big_n})")
+    mm = _window(n, m)
+    if not isinstance(nrepl, (int, np.integer)) or nrepl < 1:
+        raise MetaLearningError(f"nrepl must be a positive integer, got {nrepl!r}")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    h = float(_statistic_sorted(np.sort(a)[None, :], mm)[0])
+    at_least = 0
+    rows_per_chunk = max(1, _CHUNK_ELEMENTS // big_n)
+    done = 0
+    while done < nrepl:
+        r = min(rows_per_chunk, nrepl - done)
+        idx = np.argsort(gen.random((r, big_n)), axis=1)[:, :n]  # r random n-subsets
+        z = np.sort(b[idx], axis=1)
+        at_least += int(np.count_nonzero(_statistic_sorted(z, mm) >= h))
+        done += r
+    return h, (1 + at_least) / (1 + int(nrepl))
