@@ -20,6 +20,12 @@ Beyond the paper, selectable:
 - **bounding box** (:func:`bounding_box`, Perrone et al. 2019): the smallest box containing the
   best points of the k most similar objects, with a slack variant (inner quantiles, margin).
 
+- **run consensus** (:func:`consensus_bounds`, :func:`reduce_bounds_per_run_for_object`): reduce
+  each source run alone and keep the per-parameter hull of the per-run boxes, so a parameter is
+  cut only as far as *every* run of the source supports it; when the runs converged to different
+  places the box widens (docs/reproduce.md measured that two runs of a source usually disagree
+  and that the pooled box then excludes the target's good points).
+
 Pure numpy/scipy; the ``*_for_object`` helpers read the inputs from a ``memory.MemoryStore``.
 """
 
@@ -48,6 +54,9 @@ __all__ = [
     "BoundingBox",
     "BoundsReduction",
     "ParamReduction",
+    "RunConsensus",
+    "consensus_bounds",
+    "reduce_bounds_per_run_for_object",
     "bounding_box",
     "bounding_box_for_objects",
     "dudewicz_van_der_meulen",
@@ -360,6 +369,83 @@ def reduce_bounds_for_object(
     source_runs = sorted({it.run_id for it in its})
     return reduce_bounds(u, scores, space, rng=rng, source_object=object_name,
                          source_runs=source_runs, **kwargs)
+
+
+class RunConsensus(BaseModel):
+    """Result of :func:`consensus_bounds`: the hull of per-run reductions of one source."""
+
+    model_config = ConfigDict(frozen=True)
+
+    space: SearchSpace
+    source_space: SearchSpace
+    per_run: tuple[BoundsReduction, ...]
+    source_object: str | None = None
+    code_version: str = CODE_VERSION
+
+    @property
+    def source_runs(self) -> tuple[str, ...]:
+        return tuple(r for red in self.per_run for r in red.source_runs)
+
+    @property
+    def changed(self) -> list[str]:
+        return [n for n in self.space.names if self.space[n] != self.source_space[n]]
+
+    def provenance(self) -> dict[str, Any]:
+        return {"source_object": self.source_object, "method": "consensus", "combine": "hull of per-run boxes",
+                "code_version": self.code_version,
+                "per_run": [{"runs": list(r.source_runs), "bounds": {k: list(v) for k, v in r.space.bounds().items()},
+                             "provenance": r.provenance()} for r in self.per_run]}
+
+    def to_record(self, object_name: str | None = None) -> ReducedBoundsRecord:
+        """The procedural-memory record (method ``"consensus"``)."""
+        from memory import ReducedBoundsRecord
+
+        name = object_name or self.source_object
+        if not name:
+            raise MetaLearningError("give the object name the reduced bounds belong to")
+        return ReducedBoundsRecord(
+            object_name=name, method="consensus", bounds=self.space.bounds(),
+            source_bounds=self.source_space.bounds(), source_runs=list(self.source_runs),
+            n_total=sum(r.n_total for r in self.per_run), n_best=sum(r.n_best for r in self.per_run),
+            provenance=self.provenance(), code_version=self.code_version)
+
+
+def consensus_bounds(per_run: Sequence[BoundsReduction]) -> RunConsensus:
+    """The per-parameter hull (smallest interval containing each run's interval) of the reduced
+    boxes of several runs of one source, all reduced in the same source space. One run gives its
+    own box back. Raises :class:`MetaLearningError` when given none or different source spaces."""
+    if not per_run:
+        raise MetaLearningError("consensus_bounds needs at least one per-run reduction")
+    src = per_run[0].source_space
+    if any(r.source_space != src for r in per_run):
+        raise MetaLearningError("the per-run reductions must share one source space (the bounds the runs used)")
+    hull = {n: (min(r.space[n].lo for r in per_run), max(r.space[n].hi for r in per_run)) for n in src.names}
+    return RunConsensus(space=SearchSpace.from_bounds(hull), source_space=src, per_run=tuple(per_run),
+                        source_object=per_run[0].source_object)
+
+
+def reduce_bounds_per_run_for_object(
+    store: MemoryStore,
+    object_name: str,
+    *,
+    rng: np.random.Generator | int,
+    runs: Sequence[str] | None = None,
+    condition: str | None = None,
+    **kwargs: Any,
+) -> RunConsensus:
+    """:func:`reduce_bounds_for_object` on each of the object's runs alone (sorted by run id, one
+    generator seeded by ``rng`` used in that order), combined by :func:`consensus_bounds`.
+
+    Each run needs ``floor(keep_fraction N_run) >= min_best`` (e.g. 12 search iterations), else
+    :class:`InsufficientDataError` names the run."""
+    if condition is not None:
+        of_condition = [r.run_id for r in store.list_runs(object_name=object_name) if r.condition == condition]
+        runs = [r for r in of_condition if runs is None or r in runs]
+    ids = sorted({it.run_id for it in store.search_iterations(object_name, runs=runs)})
+    if not ids:
+        raise InsufficientDataError(f"object {object_name!r} has no scored search iterations in the memory")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    return consensus_bounds([reduce_bounds_for_object(store, object_name, rng=gen, runs=[r], **kwargs) for r in ids])
 
 
 class BoundingBox(BaseModel):
