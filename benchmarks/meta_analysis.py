@@ -20,13 +20,13 @@ Reads a finished campaign with known objects (condition ``none``) and target obj
    the pair's Spearman ρ;
 4. the gain per pair next to these measures (Spearman over the pairs).
 
-With ``--extra-db/--extra-campaign`` (a campaign giving some sources more known runs, e.g.
+With ``--extra DB:CAMPAIGN`` (a campaign giving some sources more known runs, e.g.
 ``benchmarks/meta_sources6.yaml``) it also reduces those sources' bounds from all their runs and
 from every pair of them, and measures containment of the target's good region (from the main
 DB) again, plus the target runs of that campaign.
 
     python benchmarks/meta_analysis.py --db /tmp/meta2/paper_run1.duckdb --campaign paper-8bfb1f \
-        [--extra-db /tmp/meta2/exp/sources6.duckdb --extra-campaign meta-sources6-059ffe] [--out FILE.md]
+        [--extra /tmp/meta2/exp/sources6.duckdb:meta-sources6-059ffe] [--out FILE.md]
 
 Prints Markdown tables (and writes them to ``--out``). Library code used: the product's reducer
 (``coordinator.meta.bounds.reduce_bounds``) with the product's seeds
@@ -51,7 +51,7 @@ from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from coordinator.meta.bounds import BoundsReduction, reduce_bounds  # noqa: E402
+from coordinator.meta.bounds import BoundsReduction, RunConsensus, consensus_bounds, reduce_bounds  # noqa: E402
 from coordinator.meta.conditions import reduction_seed  # noqa: E402
 from shared.space import DEFAULT_SPACE  # noqa: E402
 
@@ -67,6 +67,8 @@ class Campaign:
     """Search iterations and final results of one campaign, read once from its DB."""
 
     def __init__(self, db: str, campaign: str) -> None:
+        self.campaign_id = campaign
+        self.db = db
         con = duckdb.connect(db, read_only=True)
         try:
             cfg = con.execute("SELECT config FROM campaigns WHERE campaign_id = ?", [campaign]).fetchone()
@@ -119,7 +121,7 @@ class Campaign:
 
 # ---------------------------------------------------------------- box helpers
 def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None,
-           rng: int | None = None, reference: str = "uniform") -> BoundsReduction:
+           rng: int | np.random.Generator | None = None, reference: str = "uniform") -> BoundsReduction:
     """The paper's reducer on ``runs`` (default bounds), seeded as the product seeds it;
     ``reference="sample"``: the permutation-calibrated uniformity test (option of the reducer)."""
     x, y = c.xy(runs)
@@ -128,7 +130,14 @@ def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None
                          uniformity_reference=reference)
 
 
-def box_of(red: BoundsReduction) -> np.ndarray:
+def consensus(c: Campaign, runs: Sequence[str]) -> np.ndarray:
+    """(9, 2) run-consensus box: the hull of the per-run reductions (one generator seeded with
+    ``reduction_seed(runs)``, runs in id order), as ``reduce_bounds_per_run_for_object`` does."""
+    gen = np.random.default_rng(reduction_seed(runs))
+    return box_of(consensus_bounds([reduce(c, [r], rng=gen) for r in sorted(runs)]))
+
+
+def box_of(red: BoundsReduction | RunConsensus) -> np.ndarray:
     """(9, 2) box in raw units."""
     return np.array([red.space[n].lo for n in NAMES] + [red.space[n].hi for n in NAMES]).reshape(2, -1).T
 
@@ -207,6 +216,25 @@ def landscape_sets(k: int) -> np.ndarray:
     return np.round(DEFAULT_SPACE.from_unit(u), 4)
 
 
+def cut_effect(box: np.ndarray, obj: str, land: dict[str, np.ndarray] | None, others: Sequence[str] = ()) -> float:
+    """Summed over the parameters ``box`` cuts: ``obj``'s mean random-set score (landscape) with
+    that parameter inside the cut interval minus outside it (points); NaN without landscape data."""
+    if land is None or obj not in land:
+        return math.nan
+    xs = landscape_sets(len(land[obj]))
+    ok = np.isfinite(land[obj])
+    for o in others:
+        ok &= np.isfinite(land[o]) if o in land else ok
+    tot = 0.0
+    for j in range(len(NAMES)):
+        if np.allclose(unit_box(box)[j], [0, 1]):
+            continue
+        m = inside(xs[:, [j]], box[[j]])[:, 0] & ok
+        if m.sum() and (ok & ~m).sum():
+            tot += float(np.nanmean(land[obj][m]) - np.nanmean(land[obj][ok & ~m]))
+    return tot
+
+
 # ---------------------------------------------------------------- analysis
 def pairs_of(c: Campaign) -> list[tuple[str, str]]:
     src = c.config.get("source", {})
@@ -220,7 +248,7 @@ def pairs_of(c: Campaign) -> list[tuple[str, str]]:
     return out
 
 
-def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C901
+def analyse(c: Campaign, extras: Sequence[Campaign], n_perm: int) -> str:  # noqa: C901
     out: list[str] = []
     pairs = pairs_of(c)
     land = landscape_scores()
@@ -303,6 +331,40 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
         rows.append([t] + cells)
     out += [md_table(head, rows), ""]
 
+    # ---- C0. noise of one evaluation: the final repeats of one point vs the search scores
+    rows = []
+    con = duckdb.connect(c.db, read_only=True)
+    try:
+        reps = con.execute("SELECT object_name, run_id, list(score ORDER BY iteration) FROM episodic "
+                           "WHERE campaign_id = ? AND phase = 'final' AND status = 'ok' GROUP BY ALL",
+                           [c.campaign_id]).fetchall()
+    finally:
+        con.close()
+    by_obj: dict[str, list[list[float]]] = {}
+    for o, _, sc in reps:
+        by_obj.setdefault(o, []).append([float(v) for v in sc])
+    noise_rows = []
+    for t, s in pairs:
+        for o, role in ((s, "source"), (t, "target")):
+            groups = [g for g in by_obj.get(o, []) if len(g) >= 2]
+            if not groups:
+                continue
+            w = float(np.sqrt(np.mean([np.var(g, ddof=1) for g in groups])))
+            _, ys = c.xy(c.run_ids(o, "none"))
+            tot = float(np.std(ys, ddof=1))
+            rel = max(0.0, 1 - w**2 / tot**2)
+            if role == "source":
+                res[t]["src_rel"] = rel
+            noise_rows.append((o, role, len(groups), f"{w:.1f}", f"{tot:.1f}", f"{rel:.2f}",
+                               f"{np.mean([np.mean(g) for g in groups]):.1f}"))
+    out += ["## C0. How noisy is one evaluation (15 attempts)?", "",
+            md_table(["object", "role", "runs", "sd of the 5 final repeats of one point (pooled, points)",
+                      "sd of the search scores (none runs)", "share of the search-score variance that is not repeat noise",
+                      "mean final (%)"], noise_rows), "",
+            "The reducer ranks iterations by one noisy evaluation each; the last column but one is roughly the "
+            "reliability of that ranking (1 − within-point variance / total variance; the within-point sd is "
+            "measured at the runs' chosen points, where the success rate is highest, so it is a rough figure).", ""]
+
     # ---- C. reliability of the reducer's input
     rows = []
     for t, s in pairs:
@@ -364,13 +426,22 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
                      rows), ""]
 
     # ---- D. landscape
-    rows = []
+    rows, bests, cut_rows = [], [], []
     for t, s in pairs:
         r = res[t]
         xn, yn = c.xy(c.run_ids(t, "none"), "initial")
         xb, yb = c.xy(c.run_ids(t, "bounds"), "initial")
         r["init_lift"] = float(yb.mean() - yn.mean())
         inn = inside(xn, r["bs"]).all(1)
+
+        def best_after(cond: str, k: int) -> float:
+            return float(np.mean([np.max(c.iters[q]["score"][:k]) for q in c.run_ids(t, cond)]))
+
+        bests.append((t, s, f"{best_after('none', 10):.1f} / {best_after('bounds', 10):.1f}",
+                      f"{best_after('none', 30):.1f} / {best_after('bounds', 30):.1f}",
+                      f"{np.mean([c.final[q][0] for q in c.run_ids(t, 'none')]):.1f} / "
+                      f"{np.mean([c.final[q][0] for q in c.run_ids(t, 'bounds')]):.1f}",
+                      f"{r['init_lift']:+.1f}", f"{r['gain']:+.1f}"))
         cells = [t, s, f"{yn.mean():.1f}", f"{yb.mean():.1f}", f"{r['init_lift']:+.1f}",
                  f"{np.mean(yn == 0):.0%} / {np.mean(yb == 0):.0%}",
                  f"{yn[inn].mean():.1f} (n={inn.sum()})" if inn.any() else "— (n=0)"]
@@ -381,36 +452,73 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
             ins_l = inside(xs, r["bs"]).all(1) & ok
             rho = spearman(land[t][ok], land[s][ok])[0]
             r["rho"] = rho
+            prof = [np.array([spearman(xs[ok, j], land[o][ok])[0] for j in range(len(NAMES))]) for o in (t, s)]
+            r["effect_r"] = float(np.corrcoef(prof[0], prof[1])[0, 1])
             r["land_lift"] = float(np.nanmean(land[t][ins_l]) - np.nanmean(land[t][ok & ~ins_l])) if ins_l.sum() >= 3 else math.nan
             # per cut parameter: target's mean score on sets inside vs outside that interval
-            per = []
+            per, eff = [], []
             for j in range(len(NAMES)):
                 if np.allclose(unit_box(r["bs"])[j], [0, 1]):
                     continue
                 m = inside(xs[:, [j]], r["bs"][[j]])[:, 0] & ok
                 if m.sum() and (ok & ~m).sum():
-                    per.append(f"{NAMES[j]} {np.nanmean(land[t][m]) - np.nanmean(land[t][ok & ~m]):+.0f}")
-            cells += [fmt(rho), f"{np.nanmean(land[t][ins_l]):.1f} / {np.nanmean(land[t][ok & ~ins_l]):.1f} (n={ins_l.sum()})"
+                    eff.append(float(np.nanmean(land[t][m]) - np.nanmean(land[t][ok & ~m])))
+                    per.append(f"{NAMES[j]} {eff[-1]:+.0f}")
+            r["cut_effect"] = float(np.sum(eff))
+            per.append(f"**sum {r['cut_effect']:+.0f}**")
+            # the same cuts on the source's own landscape: are they right for the source itself?
+            eff_s = []
+            for j in range(len(NAMES)):
+                if np.allclose(unit_box(r["bs"])[j], [0, 1]):
+                    continue
+                m = inside(xs[:, [j]], r["bs"][[j]])[:, 0] & ok
+                if m.sum() and (ok & ~m).sum():
+                    eff_s.append(float(np.nanmean(land[s][m]) - np.nanmean(land[s][ok & ~m])))
+            r["cut_effect_src"] = float(np.sum(eff_s))
+            # and the oracle's cuts on the target (what a perfectly informed reducer would cut)
+            eff_o = []
+            for j in range(len(NAMES)):
+                if np.allclose(unit_box(r["bo"])[j], [0, 1]):
+                    continue
+                m = inside(xs[:, [j]], r["bo"][[j]])[:, 0] & ok
+                if m.sum() and (ok & ~m).sum():
+                    eff_o.append(float(np.nanmean(land[t][m]) - np.nanmean(land[t][ok & ~m])))
+            r["cut_effect_oracle"] = float(np.sum(eff_o))
+            cut_rows.append((t, s, f"{r['cut_effect_src']:+.0f}", f"{r['cut_effect']:+.0f}",
+                             f"{r['cut_effect_oracle']:+.0f}", f"{r['gain']:+.1f}"))
+            cells += [fmt(rho), f"{r['effect_r']:+.2f}", f"{np.nanmean(land[t][ins_l]):.1f} / {np.nanmean(land[t][ok & ~ins_l]):.1f} (n={ins_l.sum()})"
                       if ins_l.any() else "—", ", ".join(per)]
         rows.append(cells)
     head = ["target", "source", "initial design, none (%)", "initial design, bounds (%)", "lift",
             "zero-score evaluations none / bounds", "none-run initial points inside the source box: mean (%)"]
     if land is not None:
-        head += ["landscape ρ (100 random sets)", "target's random-set score inside / outside source box (%)",
+        head += ["landscape ρ (100 random sets)", "effect-profile r", "target's random-set score inside / outside source box (%)",
                  "per cut parameter: target's random-set score inside − outside that interval (points)"]
     out += ["## D. Is the source's box good for the target (landscape transfer)?", "",
             md_table(head, rows), "",
             "Initial design: the 10 maximin-LHS points of each run (6 runs → 60 per condition), drawn in the "
             "default box (`none`) or in the source's box (`bounds`), same 15 attempts — a direct, "
             "optimiser-free measure of how good the source box is for the target. Landscape columns: "
-            "benchmarks/results/sim_landscape.jsonl (6 attempts, heaps of 6; docs/simulator_landscape.md).", ""]
+            "benchmarks/results/sim_landscape.jsonl (6 attempts, heaps of 6; docs/simulator_landscape.md).", "",
+            "The source's cuts on both landscapes (benchmarks/results/sim_landscape.jsonl: 100 uniform random sets, "
+            "same sets and seeds on every object): for each parameter the box cuts, the object's mean random-set "
+            "score with that parameter inside the cut interval minus outside it, summed over the cut parameters "
+            "(points). Positive: the cuts move towards what scores well on that object.", "",
+            md_table(["target", "source", "source's cuts, on the source", "source's cuts, on the target",
+                      "oracle's cuts (target's own 6 runs), on the target", "final gain"], cut_rows), "",
+            "Best search score so far (mean over the 6 runs), `none` / `bounds`: the box raises the start; "
+            "does the advantage last?", "",
+            md_table(["target", "source", "after 10 (initial design)", "after 30 (end of search)",
+                      "final (best predicted point, 5 evaluations)", "initial-design mean lift", "final gain"], bests), ""]
 
     # ---- E. what predicts the gain
     keys = [("contain_top", f"top-{TOP_K} inside source box"), ("init_lift", "initial-design lift"),
-            ("src_final", "source's mean final"), ("ab_iou", "source run-1/run-2 IoU"),
+            ("src_final", "source's mean final"), ("src_rel", "source's score reliability (C0)"),
+            ("ab_iou", "source run-1/run-2 IoU"),
             ("self_contain", "self-transfer containment")]
     if land is not None:
-        keys += [("rho", "landscape ρ")]
+        keys += [("rho", "landscape ρ"), ("effect_r", "effect-profile r"),
+                 ("cut_effect", "landscape: summed effect of the source's cuts on the target (D)")]
     gains = [res[t]["gain"] for t, _ in pairs]
     rows = []
     for key, label in keys:
@@ -423,7 +531,7 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
             md_table(["measure", "ρ with gain", "p"], rows), ""]
 
     # ---- G. the option: uniformity test against the sampled points
-    rows = []
+    rows, crows = [], []
     for t, s in pairs:
         r = res[t]
         red = reduce(c, r["srun"], reference="sample")
@@ -437,6 +545,12 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
                     for a, b in combinations(c.run_ids(t, "none"), 2)]
         oracle = reduce(c, c.run_ids(t, "none"), reference="sample")
         r["sample_contain"] = float(inside(r["g"], bx).all(1).mean())
+        cb = consensus(c, r["srun"])
+        ncut_c = int(np.sum(~np.all(np.isclose(unit_box(cb), [0, 1]), axis=1)))
+        r["cons_box"] = cb
+        crows.append((t, s, f"{len(r['red_s'].changed)} → {ncut_c}", f"{pct(volume(r['bs']))} → {pct(volume(cb))}",
+                      f"{pct(r['contain_top'])} → {pct(float(inside(r['g'], cb).all(1).mean()))}",
+                      f"{int(inside(r['fin'], r['bs']).all(1).sum())} → {int(inside(r['fin'], cb).all(1).sum())} of {len(r['fin'])}"))
         rows.append((t, s, f"{len(r['red_s'].changed)} → {len(red.changed)}", ", ".join(red.changed) or "—",
                      f"{pct(volume(r['bs']))} → {pct(volume(bx))}",
                      f"{pct(r['contain_top'])} → {pct(r['sample_contain'])}",
@@ -453,10 +567,16 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
             "`coordinator.meta.bounds.reduce_bounds(..., uniformity_reference=\"sample\")`: a parameter is cut only "
             "when the best n points are less uniform than n points drawn at random from all N iterations of the "
             "source (permutation p-value), so BO's uneven sampling is not mistaken for a good region.", ""]
+    out += ["## H. Option run consensus: the hull of the per-run reduced boxes", "",
+            md_table(["target", "source", "params cut (pooled → consensus)", "box volume", f"target's top-{TOP_K} inside",
+                      "target's none-run final points inside"], crows), "",
+            "`coordinator.meta.bounds.reduce_bounds_per_run_for_object` / `consensus_bounds`: each source run "
+            "reduced alone (N = 30, n = 10), box = per-parameter hull, so a parameter is cut only as far as both runs "
+            "support it.", ""]
 
-    # ---- F. extra campaign: more known runs
-    if extra is not None:
-        out += ["## F. More known runs (extra campaign)", ""]
+    # ---- F. extra campaigns: more known runs / other boxes for the targets
+    for extra in extras:
+        out += [f"## F. Extra campaign `{extra.campaign_id}`", ""]
         rows = []
         for t, s in pairs:
             runs6 = extra.run_ids(s, "none")
@@ -470,23 +590,54 @@ def analyse(c: Campaign, extra: Campaign | None, n_perm: int) -> str:  # noqa: C
                 red = reduce(extra, [a, b])
                 pair_cont.append(float(inside(r["g"], box_of(red)).all(1).mean()))
                 pair_cut.append(len(red.changed))
+            c6 = consensus(extra, runs6)
+            ce = f"{cut_effect(b6, s, land, [t]):+.0f} / {cut_effect(b6, t, land, [s]):+.0f}"
             fins = [extra.final[x][0] for x in runs6 if x in extra.final]
             outside = 1 - inside(r["g"], b6).mean(0)
             worst = [f"{NAMES[j]} {pct(outside[j])}" for j in np.argsort(-outside) if outside[j] > 0.1][:3]
-            tb = [extra.final[x][0] for x in extra.run_ids(t, "bounds") if x in extra.final]
-            xi, yi = extra.xy(extra.run_ids(t, "bounds"), "initial")
-            rows.append((t, s, len(runs6), f"{np.mean(fins):.1f}", f"{red6.n_total} / {red6.n_best}",
-                         len(red6.changed), pct(volume(b6)), pct(float(inside(r["g"], b6).all(1).mean())),
+            rows.append((t, s, len(runs6), " / ".join(f"{v:.0f}" for v in fins) + f" (mean {np.mean(fins):.1f})",
+                         f"{red6.n_total} / {red6.n_best}", len(red6.changed), pct(volume(b6)),
+                         pct(float(inside(r["g"], b6).all(1).mean())), f"{int(inside(r['fin'], b6).all(1).sum())} of {len(r['fin'])}",
                          ", ".join(worst) or "—", fmt(float(np.mean(iou(b6, r["bo"])))),
                          f"{np.mean(pair_cut):.1f}", f"{pct(float(np.mean(pair_cont)))} ({pct(min(pair_cont))}–{pct(max(pair_cont))})",
-                         pct(r["contain_top"]),
-                         (" / ".join(f"{v:.1f}" for v in tb) + f" (mean {np.mean(tb):.1f})") if tb else "—",
-                         f"{yi.mean():.1f}" if len(yi) else "—"))
-        out += [md_table(["target", "source", "source runs", "their mean final (%)", "N / n", "params cut",
-                          "box volume", f"target's top-{TOP_K} inside", "excluding parameters",
-                          "IoU with oracle box", "params cut, 2-run subsets (mean)",
-                          f"top-{TOP_K} inside, 2-run subsets (mean, range)", "paper run's 2-run source box",
-                          "target `bounds` runs in this box: finals (%)", "their initial design mean (%)"], rows), ""]
+                         f"{pct(volume(c6))}, {pct(float(inside(r['g'], c6).all(1).mean()))}",
+                         pct(r["contain_top"]), ce,
+                         f"{r.get('cut_effect_src', math.nan):+.0f} / {r.get('cut_effect', math.nan):+.0f}"))
+        if rows:
+            out += ["Sources with more known runs: their boxes and the target's good region (from the main campaign):", "",
+                    md_table(["target", "source", "source runs", "their finals (%)", "N / n", "params cut",
+                              "box volume", f"target's top-{TOP_K} inside", "target's final points inside",
+                              "excluding parameters", "IoU with oracle box", "params cut, 2-run subsets (mean)",
+                              f"top-{TOP_K} inside, 2-run subsets (mean, range)",
+                              "consensus of all runs: volume, top-21 inside", "main campaign's 2-run box: top-21 inside",
+                              "landscape effect of the cuts on source / target (as in D)",
+                              "same for the main campaign's 2-run box"],
+                             rows), ""]
+        rows = []
+        for t, s in pairs:
+            for cond in ("none", "bounds", "box", "extend", "seed", "bounds+seed"):
+                ids = extra.run_ids(t, cond)
+                if not ids:
+                    continue
+                r = res[t]
+                tb = [extra.final[x][0] for x in ids if x in extra.final]
+                _, yi = extra.xy(ids, "initial")
+                used = extra.runs[ids[0]]["bounds"]
+                bx = np.array([used[n] for n in NAMES]) if used else np.stack([LO, HI], 1)
+                base_n = [c.final[x][0] for x in c.run_ids(t, "none")]
+                base_b = [c.final[x][0] for x in c.run_ids(t, "bounds")]
+                _, yin = c.xy(c.run_ids(t, "none"), "initial")
+                _, yib = c.xy(c.run_ids(t, "bounds"), "initial")
+                rows.append((t, cond, s, len(tb), " / ".join(f"{v:.1f}" for v in tb), f"{np.mean(tb):.1f}",
+                             f"{np.mean(base_n):.1f} / {np.mean(base_b):.1f}",
+                             f"{yi.mean():.1f}", f"{yin.mean():.1f} / {yib.mean():.1f}",
+                             pct(volume(bx)), pct(float(inside(r["g"], bx).all(1).mean()))))
+        if rows:
+            out += ["Target runs of this campaign (next to the main campaign's 6 + 6 runs):", "",
+                    md_table(["target", "condition", "source", "runs", "finals (%)", "mean (%)",
+                              "main campaign none / bounds mean (%)", "initial design mean (%)",
+                              "main campaign initial design none / bounds (%)", "box volume",
+                              f"target's top-{TOP_K} (main none runs) inside"], rows), ""]
 
     out = ["# Meta-learning analysis: why bounds transfer helps or not", "",
            md_table(["source", "recomputed box = stored reduced_bounds row", "= the bounds the target's runs used"],
@@ -498,14 +649,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--db", required=True)
     ap.add_argument("--campaign", required=True)
-    ap.add_argument("--extra-db")
-    ap.add_argument("--extra-campaign")
+    ap.add_argument("--extra", action="append", default=[], metavar="DB:CAMPAIGN",
+                    help="another campaign on the same catalogue (e.g. benchmarks/meta_sources6.yaml), repeatable")
     ap.add_argument("--permutations", type=int, default=20)
     ap.add_argument("--out")
     a = ap.parse_args()
     c = Campaign(a.db, a.campaign)
-    extra = Campaign(a.extra_db, a.extra_campaign) if a.extra_db and a.extra_campaign else None
-    text = analyse(c, extra, a.permutations)
+    extras = [Campaign(*e.rsplit(":", 1)) for e in a.extra]
+    text = analyse(c, extras, a.permutations)
     print(text)
     if a.out:
         Path(a.out).write_text(text + "\n")
