@@ -141,7 +141,7 @@ def test_bad_campaigns_rejected_while_running_one_carries_on(tmp_path):
     with pytest.raises(ConfigError, match="budget.n_init"):
         c.submit("name: bad\nobjects: [obj_a]\nbudget: {n_init: 0}\n")
     replies = []
-    from coordinator.service import _Control
+    from coordinator.service import ControlItem
 
     for endpoint, payload in [
         ("submit", b"not json"),
@@ -151,7 +151,7 @@ def test_bad_campaigns_rejected_while_running_one_carries_on(tmp_path):
         ("list", b'{"v": 1, "kind": "list", "extra": 1}'),
         ("cancel", CancelRequest(campaign_id="missing").encode()),
     ]:
-        c.inbox.put(_Control(endpoint, payload, replies.append))
+        c.inbox.put(ControlItem(endpoint, payload, replies.append))
     run_until_idle(c, disp)
     assert [r.ok for r in replies] == [False] * 6
     assert "not valid JSON" in replies[0].error

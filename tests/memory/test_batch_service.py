@@ -15,7 +15,7 @@ def _run(c, disp, limit_s: float = 30.0) -> None:
     t0 = time.time()
     while not c.is_idle():
         c.step(0.01)
-        assert c._pending_records == []  # every result told in a step is written by its end
+        assert c.recorder.pending == 0  # every result told in a step is written by its end
         disp.work()
         c.drain_dispatcher()
         assert time.time() - t0 < limit_s, "campaign did not finish"
