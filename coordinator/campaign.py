@@ -11,7 +11,9 @@ A campaign optimises target objects under one or more conditions, ``runs`` times
 - ``box``: BO in the bounding box of the best points of the ``meta.k`` most similar known
   objects (Perrone et al. 2019);
 - ``extend``: the reduced bounds with bound extension (a side the best points pile against is
-  widened, never past the default bounds, which are the simulator's hard limits).
+  widened, never past the default bounds, which are the simulator's hard limits);
+- ``consensus``: the hull of the reduced boxes of each of the source's runs reduced alone (a
+  parameter is cut only as far as every source run supports; beyond the paper).
 
 The "most similar known object" is found by the similarity module among the objects that have
 completed runs in the memory, unless the campaign pins it (``source: {target: known}``). Known
@@ -49,6 +51,7 @@ class Condition(str, Enum):
     BOUNDS_SEED = "bounds+seed"
     BOX = "box"
     EXTEND = "extend"
+    CONSENSUS = "consensus"
 
     @property
     def needs_source(self) -> bool:
@@ -57,8 +60,9 @@ class Condition(str, Enum):
 
     @property
     def reduces_bounds(self) -> bool:
-        """The run searches in the similar object's reduced bounds (paper or extension)."""
-        return self in (Condition.BOUNDS, Condition.BOUNDS_SEED, Condition.EXTEND)
+        """The run searches in the similar object's reduced bounds (paper, extension or run
+        consensus)."""
+        return self in (Condition.BOUNDS, Condition.BOUNDS_SEED, Condition.EXTEND, Condition.CONSENSUS)
 
     @property
     def seeds_design(self) -> bool:

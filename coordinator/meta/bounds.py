@@ -445,7 +445,16 @@ def reduce_bounds_per_run_for_object(
     if not ids:
         raise InsufficientDataError(f"object {object_name!r} has no scored search iterations in the memory")
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    return consensus_bounds([reduce_bounds_for_object(store, object_name, rng=gen, runs=[r], **kwargs) for r in ids])
+    per_run = []
+    for r in ids:
+        try:
+            per_run.append(reduce_bounds_for_object(store, object_name, rng=gen, runs=[r], **kwargs))
+        except InsufficientDataError as e:
+            raise InsufficientDataError(
+                f"run consensus reduces each run of {object_name!r} alone, and run {r} is too short: {e} "
+                "Give the source's runs a larger budget, or use the pooled reduction (condition `bounds`)."
+            ) from e
+    return consensus_bounds(per_run)
 
 
 class BoundingBox(BaseModel):

@@ -17,6 +17,9 @@ condition       search space                                            initial 
 ``box``         bounding box of the best points of the k nearest        maximin LHS
 ``extend``      reduced bounds with bound extension (hard limits: the   maximin LHS
                 default bounds, which the simulator enforces)
+``consensus``   run-consensus bounds: each of the source's runs reduced maximin LHS
+                alone, the hull of their boxes (a parameter is cut only
+                as far as every run supports; beyond the paper)
 =============== ======================================================= ==========================
 
 The meta-learner is anything with the methods of :class:`MetaLearner` (``coordinator.service``
@@ -206,13 +209,14 @@ def plan_setup(spec: Any, candidates: Sequence[str], meta: Any) -> MetaSetup:
     bounds: Bounds | None = None
     choice: BoundsChoice | None = None
     if cond.reduces_bounds:
-        method = "extension" if cond.value == "extend" else "paper"
+        method = {"extend": "extension", "consensus": "consensus"}.get(cond.value, "paper")
         if hasattr(meta, "source_bounds"):
             choice = meta.source_bounds(source, method)
         elif method == "paper":
             choice = BoundsChoice(bounds=dict(meta.reduced_bounds(source, spec.campaign_seed)), method="paper")
         else:
-            raise MetaLearningError(f"this meta-learner ({type(meta).__name__}) cannot extend bounds (no source_bounds)")
+            raise MetaLearningError(
+                f"this meta-learner ({type(meta).__name__}) cannot compute {method} bounds (no source_bounds)")
         bounds = dict(choice.bounds)
     elif cond.value == "box":
         if not hasattr(meta, "bounding_box"):

@@ -180,15 +180,15 @@ class MemoryMetaLearner:
         return dict(self.source_bounds(source, "paper").bounds)
 
     def source_bounds(self, source: str, method: str = "paper") -> Any:
-        """Reduced bounds of ``source`` (``method`` ``paper`` or ``extension``) as a
+        """Reduced bounds of ``source`` (``method`` ``paper``, ``extension`` or ``consensus``) as a
         :class:`~coordinator.meta.conditions.BoundsChoice`: the stored ``reduced_bounds`` row
         when it was computed from the very runs that would be used now (procedural memory,
         written when the object's runs completed), else computed, stored with provenance and
         returned."""
-        from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object
+        from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object, reduce_bounds_per_run_for_object
         from coordinator.meta.conditions import BoundsChoice, choose_source_runs, reduction_seed
 
-        runs = choose_source_runs(self.store.list_runs(object_name=source), prefer_default=method == "paper")
+        runs = choose_source_runs(self.store.list_runs(object_name=source), prefer_default=method != "extension")
         if not runs:
             raise MetaLearningError(f"known object {source!r} has no finished run to reduce bounds from")
         stored = self.store.latest_reduced_bounds(source, method)
@@ -196,6 +196,15 @@ class MemoryMetaLearner:
             return BoundsChoice(
                 bounds=dict(stored.bounds), method=stored.method, bounds_id=stored.bounds_id,
                 source_runs=tuple(stored.source_runs), n_total=stored.n_total, n_best=stored.n_best, reused=True,
+            )
+        if method == "consensus":
+            hull = reduce_bounds_per_run_for_object(self.store, source, rng=reduction_seed(runs), runs=runs)
+            rec = hull.to_record(source)
+            bid = self.store.put_reduced_bounds(rec)
+            return BoundsChoice(
+                bounds=dict(hull.space.bounds()), method="consensus", bounds_id=bid,
+                source_runs=tuple(hull.source_runs), n_total=rec.n_total, n_best=rec.n_best, reused=False,
+                provenance={"per_run_changed": [r.changed for r in hull.per_run]},
             )
         ext = BoundExtension(hard_limits=DEFAULT_SPACE) if method == "extension" else None
         red = reduce_bounds_for_object(self.store, source, rng=reduction_seed(runs), runs=runs, extension=ext)

@@ -121,7 +121,7 @@ def test_minimal_meta_learner_supports_the_paper_conditions_only():
     assert s.bounds == UPPER_HALF and s.seed_points == (MID,)
     with pytest.raises(MetaLearningError, match="cannot compute a bounding box"):
         plan_setup(spec("box"), ["a"], Minimal())
-    with pytest.raises(MetaLearningError, match="cannot extend"):
+    with pytest.raises(MetaLearningError, match="cannot compute extension bounds"):
         plan_setup(spec("extend"), ["a"], Minimal())
 
 
@@ -160,5 +160,5 @@ def test_campaign_meta_fields_are_validated():
         parse_campaign("name: t\nobjects: [x]\nmeta: {k: 0}\n")
     with pytest.raises(ConfigError, match=r"meta.boxk: Extra inputs are not permitted"):
         parse_campaign("name: t\nobjects: [x]\nmeta: {boxk: 2}\n")
-    with pytest.raises(ConfigError, match=r"conditions\[0\]: Input should be 'none', 'bounds', 'seed', 'bounds\+seed', 'box' or 'extend'"):
+    with pytest.raises(ConfigError, match=r"conditions\[0\]: Input should be 'none', 'bounds', 'seed', 'bounds\+seed', 'box', 'extend' or 'consensus'"):
         parse_campaign("name: t\nobjects: [x]\nconditions: [bound]\n")

@@ -19,7 +19,7 @@ from shared.evaluation import EvalOutcome, EvalStatus
 from shared.space import DEFAULT_SPACE
 from tests.farm.fakes import FakeDispatcher, JobDone, JobSpec
 
-ALL = ["none", "bounds", "seed", "bounds+seed", "box", "extend"]
+ALL = ["none", "bounds", "seed", "bounds+seed", "box", "extend"]  # consensus: its own test below
 
 CAMPAIGN = """
 name: every condition
@@ -300,3 +300,72 @@ def test_a_pinned_source_is_used_and_recorded_as_pinned(flow):
     assert r.setup["pinned"] and r.setup["candidates"] == [] and r.setup["distance"] is None
     best = max(c.store.run_results("box_small"), key=lambda x: (x.final_mean, x.run_id))
     assert r.setup["seed_points"] == [pytest.approx(best.best_params)]
+
+
+CONSENSUS_CAMPAIGN = """
+name: consensus
+known: [elbow_small]
+objects: [elbow_large]
+source: {elbow_large: elbow_small}
+known_runs: 2
+runs: 1
+conditions: [bounds, consensus]
+sources_first: true
+budget: {n_init: 8, n_infill: 4, n_final: 1}
+seed: 5
+"""
+
+
+def test_consensus_condition_searches_the_hull_of_per_run_boxes(tmp_path):
+    from coordinator.meta.bounds import reduce_bounds_per_run_for_object
+    from coordinator.meta.conditions import reduction_seed
+
+    disp = SmoothDispatcher(slots=3)
+    c = make(tmp_path / "m.duckdb", disp)
+    try:
+        cid, n = c.submit(CONSENSUS_CAMPAIGN)
+        assert n == 2 + 2
+        run_until_idle(c, disp)
+        runs = target_runs(c, cid)
+        assert all(r.status == "done" for r in c.store.list_runs(campaign_id=cid))
+        cons = runs["consensus"]
+        assert cons.setup["bounds_method"] == "consensus" and cons.similar_object == "elbow_small"
+        known = sorted(r.run_id for r in c.store.list_runs(campaign_id=cid) if r.object_name == "elbow_small")
+        # recomputed from the memory: each known run reduced alone, the hull of their boxes
+        ref = reduce_bounds_per_run_for_object(c.store, "elbow_small", rng=reduction_seed(known), runs=known)
+        assert len(ref.per_run) == 2 and sorted(ref.source_runs) == known
+        assert flat(cons.bounds) == pytest.approx(flat(ref.space.bounds()))
+        rec = c.store.latest_reduced_bounds("elbow_small", "consensus")
+        assert cons.setup["bounds_id"] == rec.bounds_id and sorted(rec.source_runs) == known
+        assert len(rec.provenance["per_run"]) == 2
+        for per in ref.per_run:
+            for p, (lo, hi) in per.space.bounds().items():
+                assert cons.bounds[p][0] <= lo + 1e-9 and hi <= cons.bounds[p][1] + 1e-9
+        # the paper's pooled box is a different box (the hull of per-run boxes is never narrower
+        # than either run's box, the pooled one can be)
+        assert runs["bounds"].setup["bounds_method"] == "paper"
+        for r in runs.values():
+            assert all(inside(e.params, r.bounds) for e in c.store.evaluations(run_id=r.run_id))
+    finally:
+        c.close()
+        c.store.close()
+
+
+def test_consensus_with_too_few_iterations_per_run_aborts_the_run_with_the_reason(tmp_path):
+    disp = SmoothDispatcher(slots=3)
+    c = make(tmp_path / "m.duckdb", disp)
+    try:
+        # 6 + 2 = 8 search iterations per known run: the pooled reduction has 16, enough; a
+        # single run needs 12
+        cid, _ = c.submit(CONSENSUS_CAMPAIGN.replace("n_init: 8, n_infill: 4", "n_init: 6, n_infill: 2"))
+        run_until_idle(c, disp)
+        runs = target_runs(c, cid)
+        assert runs["bounds"].status == "done"
+        bad = runs["consensus"]
+        assert bad.status == "aborted"
+        msg = c.machines[bad.run_id].message or ""  # also in `farm status` and the log
+        assert "elbow_small" in msg and "too short" in msg and "condition `bounds`" in msg
+        assert c.store.evaluations(run_id=bad.run_id) == []
+    finally:
+        c.close()
+        c.store.close()
