@@ -1,0 +1,319 @@
+"""Where the time of one job goes: timestamps at every hop, coordinator -> worker -> coordinator.
+
+Run from the repository root::
+
+    nice -n 10 /tmp/venv/bin/python benchmarks/dispatch_profile.py --jobs 500
+
+One coordinator (this process: router session + real :class:`coordinator.dispatch.Dispatcher`)
+and one real worker with one slot (trivial evaluator), jobs one at a time. The code under test is
+not changed: this script wraps its functions (monkeypatching, in each process) to record
+``time.perf_counter_ns()`` — CLOCK_MONOTONIC on Linux, so stamps of different processes compare
+— and prints the median and p90 of each hop over all jobs. The worker side is traced in its
+parent process and in its slot process(es) (``--worker`` / the spawn target below), whichever
+design the worker has: the tracer patches what exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+now = time.perf_counter_ns
+
+
+class Trace:
+    """Events (name, t_ns) of this process, written to ``path`` as JSON lines on flush()."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.ev: list[tuple[str, int]] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, name: str) -> None:
+        self.ev.append((name, now()))
+
+    def flush(self) -> None:
+        with self.lock:
+            ev, self.ev = self.ev, []
+        if ev:
+            with open(self.path, "a") as f:
+                f.write("".join(json.dumps(e) + "\n" for e in ev))
+
+
+class _QueryProxy:
+    """Wraps a Zenoh query so its reply() is timed."""
+
+    def __init__(self, q: Any, tr: Trace) -> None:
+        self._q, self._tr = q, tr
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._q, name)
+
+    def reply(self, *a: Any, **kw: Any) -> Any:
+        self._tr("w.reply_call")
+        r = self._q.reply(*a, **kw)
+        self._tr("w.reply_ret")
+        return r
+
+
+# --- worker side ------------------------------------------------------------------------------
+def patch_worker(tr: Trace) -> None:
+    import worker.node as node
+
+    if hasattr(node, "_SlotRunner"):  # design 1: parent session + slot process behind a pipe
+        orig_route = node.WorkerNode._route
+
+        def _route(self: Any, query: Any) -> None:
+            tr("w.callback")
+            return orig_route(self, _QueryProxy(query, tr))
+
+        node.WorkerNode._route = _route  # type: ignore[method-assign]
+        orig_send = node._SlotRunner.try_send_now
+
+        def try_send_now(self: Any, job: Any, raw: bytes) -> bool:
+            tr("w.decoded")
+            r = orig_send(self, job, raw)
+            tr("w.pipe_sent")
+            return r
+
+        node._SlotRunner.try_send_now = try_send_now  # type: ignore[method-assign]
+        orig_exec = node._SlotRunner._execute
+
+        def _execute(self: Any, *a: Any) -> Any:
+            r = orig_exec(self, *a)
+            tr("w.runner_got")
+            return r
+
+        node._SlotRunner._execute = _execute  # type: ignore[method-assign]
+        orig_enc = node._RawResult.encode
+
+        def encode(self: Any) -> bytes:
+            r = orig_enc(self)
+            tr("w.encoded")
+            return r
+
+        node._RawResult.encode = encode  # type: ignore[method-assign]
+        orig_run = node._SlotRunner._run
+
+        def _run(self: Any) -> None:
+            try:
+                orig_run(self)
+            finally:
+                tr.flush()
+
+        node._SlotRunner._run = _run  # type: ignore[method-assign]
+        node.slot_main = traced_slot_main  # spawn pickles it by reference: the child imports this file
+    patch_slot_side(tr)
+
+
+def patch_slot_side(tr: Trace) -> None:
+    """Hooks of the slot process (design 2: the slot owns its Zenoh session), if present."""
+    import worker.node as node
+
+    hooks = getattr(node, "TRACE_HOOKS", None)
+    if hooks is not None:
+        hooks.append(tr)
+
+
+def traced_slot_main(conn: Any, evaluator_spec: str, index: int) -> None:
+    """worker.node.slot_main of design 1, with timestamps (same code otherwise)."""
+    import signal
+
+    import worker.node as node
+    from shared.protocol import Job, decode_as
+    from worker.evaluators import EvalContext, load_evaluator, run_evaluation
+
+    tr = Trace(os.environ["BOFARM_PROFILE_DIR"] + f"/slot-{os.getpid()}.jsonl")
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    node._die_with_parent()
+    evaluator = load_evaluator(evaluator_spec)
+    conn.send_bytes(b"ready")
+    while True:
+        try:
+            data = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        tr("s.recv")
+        mesh_b, _, job_b = data.partition(b"\n")
+        job = decode_as(job_b, Job)
+        tr("s.decoded")
+        mesh = mesh_b.decode()
+        ctx = EvalContext(request=job.request, obj=job.obj, mesh_file=Path(mesh) if mesh else None,
+                          time_limit_s=job.time_limit_s, job_id=job.job_id, attempt_id=job.attempt_id)
+        out = run_evaluation(evaluator, ctx)
+        tr("s.evaluated")
+        b = out.model_dump_json().encode()
+        tr("s.encoded")
+        conn.send_bytes(b)
+        tr("s.sent")
+        tr.flush()
+
+
+def worker_main(endpoint: str, out_dir: str) -> None:
+    os.environ["BOFARM_PROFILE_DIR"] = out_dir
+    tr = Trace(out_dir + f"/worker-{os.getpid()}.jsonl")
+    patch_worker(tr)
+    from shared.transport import TransportConfig
+    from worker.node import WorkerConfig, WorkerNode, install_signal_handlers
+
+    node = WorkerNode(WorkerConfig(transport=TransportConfig.client(endpoint), slots=1, evaluator="trivial",
+                                   worker_id="prof0", cache_dir=Path(out_dir) / "cache"))
+    install_signal_handlers(node)
+    try:
+        node.run()
+    finally:
+        tr.flush()
+
+
+# --- coordinator side -------------------------------------------------------------------------
+class _SessionProxy:
+    def __init__(self, s: Any, tr: Trace) -> None:
+        self._s, self._tr = s, tr
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._s, name)
+
+    def get(self, key: Any, handler: Any, **kw: Any) -> Any:
+        self._tr("c.get_call")
+        r = self._s.get(key, handler, **kw)
+        self._tr("c.get_ret")
+        return r
+
+
+def patch_coordinator(tr: Trace) -> None:
+    import coordinator.dispatch as dsp
+
+    orig_submit = dsp.Dispatcher._on_submit
+
+    def _on_submit(self: Any, spec: Any) -> None:
+        tr("c.dispatch_thread")
+        orig_submit(self, spec)
+
+    dsp.Dispatcher._on_submit = _on_submit  # type: ignore[method-assign]
+    orig_handler = dsp.Dispatcher._make_handler
+
+    def _make_handler(self: Any, *a: Any) -> Any:
+        inbox = self._inbox
+
+        class Tap:  # record the reply callback, then enqueue exactly what the dispatcher would
+            def put(self_, item: Any) -> None:
+                tr("c.reply_cb" if item[0] == "reply" else "c.end_cb")
+                inbox.put(item)
+
+        # rebuild the dispatcher's handler around the tap (same closure code, other inbox)
+        saved = self._inbox
+        self._inbox = Tap()
+        try:
+            h = orig_handler(self, *a)
+        finally:
+            self._inbox = saved
+        return h
+
+    dsp.Dispatcher._make_handler = _make_handler  # type: ignore[method-assign]
+    orig_reply = dsp.Dispatcher._on_reply
+
+    def _on_reply(self: Any, *a: Any) -> None:
+        tr("c.dispatch_reply")
+        orig_reply(self, *a)
+        tr("c.emitted")
+
+    dsp.Dispatcher._on_reply = _on_reply  # type: ignore[method-assign]
+
+
+def pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q / 100 * (len(s) - 1))))]
+
+
+def main() -> None:
+    if len(sys.argv) > 1 and sys.argv[1] == "--worker":
+        worker_main(sys.argv[2], sys.argv[3])
+        return
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--jobs", type=int, default=500)
+    ap.add_argument("--warmup", type=int, default=50)
+    args = ap.parse_args()
+
+    out_dir = tempfile.mkdtemp(prefix="bofarm-profile-")
+    tr = Trace(out_dir + "/coordinator.jsonl")
+    patch_coordinator(tr)
+    from coordinator.dispatch import DispatchConfig, Dispatcher, JobDone
+    from shared.transport import TransportConfig, free_tcp_endpoint, open_session
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dispatch_bench import spec
+
+    ep = free_tcp_endpoint()
+    session = open_session(TransportConfig.router(ep))
+    d = Dispatcher(_SessionProxy(session, tr), DispatchConfig(late_reply_grace_s=5.0))  # type: ignore[arg-type]
+    d.start()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    w = subprocess.Popen([sys.executable, __file__, "--worker", ep, out_dir], cwd=ROOT, env=env)
+    try:
+        end = time.monotonic() + 120
+        while d.free_slots() < 1:
+            if time.monotonic() > end:
+                raise SystemExit("worker did not join")
+            time.sleep(0.05)
+        time.sleep(1.0)
+        n = args.warmup + args.jobs
+        for i in range(n):
+            tr("c.submit")
+            d.submit(spec(i, "prof"))
+            while True:
+                ev = d.events.get(timeout=30)
+                if isinstance(ev, JobDone):
+                    tr("c.jobdone")
+                    break
+            time.sleep(0.002)  # let the get end before the next job (one slot)
+    finally:
+        w.terminate()
+        w.wait(timeout=30)
+        d.close()
+        session.close()
+        tr.flush()
+    # per process, the k-th occurrence of an event belongs to job k (one job at a time)
+    per: dict[str, list[int]] = {}
+    for f in Path(out_dir).glob("*.jsonl"):
+        for line in f.read_text().splitlines():
+            name, t = json.loads(line)
+            per.setdefault(name, []).append(t)
+    for k in list(per):
+        if k in ("c.end_cb",):
+            continue
+        if len(per[k]) < n:
+            print(f"  (event {k}: {len(per[k])} of {n} jobs; ignored)")
+            del per[k]
+    names = sorted((k for k in per if k != "c.end_cb"), key=lambda k: statistics.median(per[k][args.warmup:n]) - statistics.median(per["c.submit"][args.warmup:n]))
+    print(f"hops of one job ({args.jobs} sequential jobs, 1 worker x 1 slot, trivial evaluator; "
+          f"load average {os.getloadavg()[0]:.1f}); per-job delta from the previous stamp, in ms")
+    print(f"  {'stamp':22s} {'median':>8s} {'p90':>8s}   {'cumulative median':>18s}")
+    prev = None
+    for k in names:
+        if prev is None:
+            prev = k
+            print(f"  {k:22s} {'':8s} {'':8s}   {0.0:18.3f}")
+            continue
+        ds = [(per[k][j] - per[prev][j]) / 1e6 for j in range(args.warmup, n)]
+        cum = [(per[k][j] - per["c.submit"][j]) / 1e6 for j in range(args.warmup, n)]
+        print(f"  {k:22s} {statistics.median(ds):8.3f} {pct(ds, 90):8.3f}   {statistics.median(cum):18.3f}")
+        prev = k
+    total = [(per["c.jobdone"][j] - per["c.submit"][j]) / 1e6 for j in range(args.warmup, n)]
+    print(f"  submit -> JobDone: median {statistics.median(total):.3f} ms, p99 {pct(total, 99):.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
