@@ -137,16 +137,27 @@ def open_session(config: TransportConfig) -> zenoh.Session:
     The caller must close it (``with open_session(c) as s:`` or ``finally: s.close()``): a
     process only exits once its Zenoh session is closed.
     """
+    return open_session_entries(config.to_json5(), config.mode.value, config.listen or config.connect)
+
+
+def open_session_entries(entries: dict[str, Any], mode: str = "client", where: tuple[str, ...] = ()) -> zenoh.Session:
+    """Open a session from :meth:`TransportConfig.to_json5` entries (what a worker hands its
+    spawned slot processes, so they open exactly the worker's configuration, security included;
+    never log ``entries``)."""
     import zenoh
 
+    conf = zenoh.Config()
+    for key, value in entries.items():
+        try:
+            conf.insert_json5(key, json.dumps(value))
+        except Exception as e:  # zenoh raises ZError; translate once here
+            raise TransportError(f"Zenoh rejected config {key}: {e}") from e
     try:
-        return zenoh.open(config.to_zenoh())
-    except TransportError:
-        raise
+        return zenoh.open(conf)
     except Exception as e:  # ZError
-        where = ", ".join(config.listen or config.connect) or "(no endpoint)"
+        at = ", ".join(where) or "(no endpoint)"
         raise TransportError(
-            f"could not open a Zenoh {config.mode.value} session on {where}: {e}. "
+            f"could not open a Zenoh {mode} session on {at}: {e}. "
             "Check that the address is right, the port is free (router) or the coordinator "
             "is running and reachable (client)."
         ) from e

@@ -1,23 +1,35 @@
 """The worker process: a Zenoh client serving evaluation jobs on N slots.
 
-Structure (why: docs/protocol.md, "Worker"): the **parent** process owns the one Zenoh session,
-the worker's one queryable (``keys.worker_slot_jobs``, matching every slot), its liveliness
-token (``keys.worker_liveliness(worker_id, slots)``, declared *after* the queryable so the
-coordinator never sees a worker it cannot reach) and the asset cache. Each **slot** is a child
-process started with the ``spawn`` context (forking after a Zenoh session exists deadlocks); it
-has no Zenoh session at all: it receives a job over a pipe, runs the evaluator and sends the
-outcome back. A thread per slot in the parent does the waiting, so the parent enforces the time
-limit from outside — on timeout it kills the slot process, replies TIMEOUT and starts a fresh
-one — and a crashed slot becomes a FAILED outcome, never a hung job.
+Structure (why: docs/protocol.md, "Worker"): each **slot** is a process started with the
+``spawn`` context (forking after a Zenoh session exists deadlocks) that opens **its own** Zenoh
+client session (with the worker's transport and security settings) and declares the queryable
+of its own slot key (``keys.slot_job(worker_id, i)``, *complete*): a job's get reaches the slot
+process directly, which evaluates it on its main thread and replies itself. No pipe, no parent
+thread on a job's path.
 
-Queries are only *enqueued* by the Zenoh callback (a slow callback would stall the session);
-the callback itself answers only what needs no work: an undecodable job (error reply with a
-:class:`~shared.protocol.JobRejected`), a busy slot or a worker shutting down (``handed_back``).
+The **parent** process owns the worker's identity on the farm: the version hello (before
+anything is declared), a *fallback* queryable on ``keys.worker_slot_jobs`` (not complete: Zenoh
+routes a get to it only when no slot queryable matches — an unknown slot gets a
+:class:`~shared.protocol.JobRejected`, a slot that is restarting or gone during shutdown hands
+the job back), and the worker's liveliness token (``keys.worker_liveliness``), declared only
+after every slot has declared its queryable. It supervises the slots: a dead slot process is
+restarted; a slot still busy past its job's time limit (plus :data:`BACKSTOP_S`) is killed
+(the slot's own watchdog should have replied TIMEOUT first). Slots share the content-addressed
+asset cache directory (atomic writes) and fetch assets themselves over their own session.
 
-Shutdown (SIGTERM/SIGINT -> :meth:`WorkerNode.request_stop`): new jobs are handed back; running
-ones get ``drain_s`` seconds to finish, then they are killed and handed back (a second signal
-hands back at once); then the token and queryable are undeclared and the session is closed in
-``finally`` (a process only exits after its Zenoh session is closed).
+In a slot: the Zenoh callback only decodes and answers what needs no work (undecodable job:
+error reply; busy slot or shutting down: ``handed_back``); the job goes to the main thread by a
+queue. A watchdog thread (every :data:`_WATCH_S`) enforces the time limit: it replies TIMEOUT
+and ends the slot process (the parent starts a fresh one), and at the drain deadline it hands
+the running job back. A slot process that dies during an evaluation (a crash in the evaluator)
+cannot reply: the coordinator's get ends without a reply, which is a failed attempt, redone up
+to ``max_attempts`` times (then poisoned: recorded as FAILED by the run).
+
+Shutdown (SIGTERM/SIGINT -> :meth:`WorkerNode.request_stop`): the parent tells every slot to
+stop; slots hand new jobs back, let a running one finish for ``drain_s`` seconds, then hand it
+back (a second signal hands back at once); once every slot has drained, the parent ends them,
+undeclares its token and fallback queryable and closes its session in ``finally`` (a process
+only exits after its Zenoh session is closed).
 """
 
 from __future__ import annotations
@@ -43,16 +55,21 @@ from typing import Any
 from shared import keys
 from shared.errors import ConfigError, FarmError, ProtocolError
 from shared.evaluation import EvalOutcome, EvalStatus
-from shared.protocol import Job, JobRejected, JobResult, decode_as
-from shared.transport import TransportConfig, open_session
+from shared.protocol import PROTOCOL_VERSION, Job, JobRejected, JobResult, decode_as
+from shared.transport import TransportConfig, open_session, open_session_entries
 from worker.assets import AssetCache, default_cache_dir, zenoh_fetcher
 from worker.evaluators import EvalContext, load_evaluator, run_evaluation
 
 log = logging.getLogger(__name__)
 
 _SPAWN = multiprocessing.get_context("spawn")
-#: how often a slot runner waiting for its slot process looks at the shutdown flag
-_POLL_S = 0.25
+#: how often a slot's watchdog looks at the running job's time limit and the drain deadline
+_WATCH_S = 0.05
+#: how often the parent supervises its slots
+_SUPERVISE_S = 0.1
+#: the parent kills a slot still busy this long after its job's time limit (a backstop: the
+#: slot's watchdog replies TIMEOUT at the limit unless the evaluator holds the GIL)
+BACKSTOP_S = 2.0
 
 
 def default_worker_id() -> str:
@@ -86,104 +103,20 @@ class WorkerConfig:
                 raise ConfigError(str(e)) from None
 
 
-# --- the slot process ---------------------------------------------------------------------------
-def _die_with_parent() -> None:
-    """Ask Linux to SIGKILL this process when its parent dies (best effort elsewhere)."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+@dataclass(frozen=True)
+class SlotSpec:
+    """What a slot process is started with (passed by ``spawn``, never on the wire)."""
 
-
-def slot_main(conn: multiprocessing.connection.Connection, evaluator_spec: str, index: int) -> None:
-    """Entry point of a slot process: evaluate jobs from ``conn`` one at a time until EOF.
-
-    In: ``MESH_PATH \n JOB_JSON`` (an empty path when the job names no asset). Out: the
-    ``EvalOutcome`` JSON.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when slots stop
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _die_with_parent()
-    evaluator = load_evaluator(evaluator_spec)
-    conn.send_bytes(b"ready")
-    while True:
-        try:
-            data = conn.recv_bytes()
-        except (EOFError, OSError):
-            return
-        mesh_b, _, job_b = data.partition(b"\n")
-        job = decode_as(job_b, Job)
-        mesh = mesh_b.decode()
-        ctx = EvalContext(
-            request=job.request,
-            obj=job.obj,
-            mesh_file=Path(mesh) if mesh else None,
-            time_limit_s=job.time_limit_s,
-            job_id=job.job_id,
-            attempt_id=job.attempt_id,
-        )
-        out = run_evaluation(evaluator, ctx)
-        try:
-            conn.send_bytes(out.model_dump_json().encode())
-        except (BrokenPipeError, OSError):
-            return
-
-
-class _SlotProcess:
-    """Parent-side handle of one slot process."""
-
-    def __init__(self, evaluator_spec: str, index: int) -> None:
-        self.evaluator_spec = evaluator_spec
-        self.index = index
-        self.proc: Any = None
-        self.conn: multiprocessing.connection.Connection | None = None
-        self.restarts = -1
-
-    def start(self) -> None:
-        parent, child = _SPAWN.Pipe(duplex=True)
-        proc = _SPAWN.Process(
-            target=slot_main, args=(child, self.evaluator_spec, self.index), name=f"bofarm-slot-{self.index}", daemon=True
-        )
-        proc.start()
-        child.close()
-        self.proc, self.conn = proc, parent
-        self.restarts += 1
-
-    def wait_ready(self, timeout_s: float = 120.0) -> None:
-        """Block until the slot process has loaded its evaluator (it sends ``ready``)."""
-        conn = self.conn
-        if conn is None or not conn.poll(timeout_s):
-            raise FarmError(f"slot process {self.index} did not start within {timeout_s:g} s")
-        try:
-            msg = conn.recv_bytes()
-        except (EOFError, OSError):
-            code = self.proc.exitcode if self.proc is not None else None
-            raise FarmError(
-                f"slot process {self.index} died while loading evaluator {self.evaluator_spec!r} (exit code {code})"
-            ) from None
-        if msg != b"ready":
-            raise FarmError(f"slot process {self.index} sent {msg[:80]!r} instead of 'ready'")
-
-    def alive(self) -> bool:
-        return self.proc is not None and self.proc.is_alive()
-
-    def kill(self) -> None:
-        if self.proc is not None:
-            with contextlib.suppress(Exception):
-                self.proc.kill()
-            self.proc.join(timeout=5)
-        if self.conn is not None:
-            self.conn.close()
-        self.proc = self.conn = None
-
-
-class _HandBack(Exception):
-    """The job is given back unevaluated."""
-
-
-class _Refuse(Exception):
-    """The job cannot be run here at all (asset missing, ...): error reply."""
+    worker_id: str
+    index: int
+    evaluator: str
+    #: the worker's ``TransportConfig.to_json5()`` (its security settings included)
+    zenoh_entries: dict[str, Any]
+    endpoints: tuple[str, ...]
+    cache_dir: Path
+    asset_timeout_s: float
+    log_level: int = logging.WARNING
+    log_formatter: logging.Formatter | None = None
 
 
 def _result(job: Job, worker_id: str, slot: int, **kw: Any) -> JobResult:
@@ -200,157 +133,350 @@ def _result(job: Job, worker_id: str, slot: int, **kw: Any) -> JobResult:
     )
 
 
-class _RawResult:
-    """A ``done`` JobResult whose outcome is the slot process's EvalOutcome JSON, spliced in
-    without re-parsing (the slot produced it from a validated model; the dispatcher validates
-    every result anyway)."""
+def done_result_bytes(job: Job, worker_id: str, slot: int, outcome_json: bytes) -> bytes:
+    """The JSON of a ``done`` :class:`JobResult` with ``outcome_json`` (an ``EvalOutcome``'s
+    ``model_dump_json``) spliced in, built without a model object (the hot path: the dispatcher
+    validates every result anyway; ``tests/worker/test_node.py`` checks it decodes)."""
+    head = json.dumps(
+        {
+            "v": PROTOCOL_VERSION,
+            "kind": "result",
+            "campaign_id": job.campaign_id,
+            "run_id": job.run_id,
+            "iteration": job.iteration,
+            "job_id": job.job_id,
+            "attempt_id": job.attempt_id,
+            "worker_id": worker_id,
+            "slot": slot,
+            "params": job.request.params,
+            "disposition": "done",
+        },
+        allow_nan=False,
+    )
+    return head[:-1].encode() + b', "outcome": ' + outcome_json + b"}"
 
-    disposition = "done"
 
-    def __init__(self, job: Job, worker_id: str, slot: int, outcome_json: bytes) -> None:
-        self.job, self.worker_id, self.slot, self.outcome_json = job, worker_id, slot, outcome_json
-
-    def encode(self) -> bytes:
-        head = _result(self.job, self.worker_id, self.slot, disposition="handed_back").model_dump(
-            mode="json", exclude={"outcome", "disposition"}
-        )
-        body = json.dumps(head)[:-1].encode()
-        return body + b', "disposition": "done", "outcome": ' + self.outcome_json + b"}"
+# --- the slot process ---------------------------------------------------------------------------
+def _die_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (best effort elsewhere)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
-class _SlotRunner:
-    """A thread of the parent that feeds one slot process and replies to its queries."""
+class _Running:
+    """The job a slot is running: who replies (main thread or watchdog) is decided under the lock."""
 
-    def __init__(self, node: WorkerNode, index: int) -> None:
-        self.node = node
-        self.index = index
-        self.q: queue.SimpleQueue[tuple[Any, Job, bytes, bool] | None] = queue.SimpleQueue()
+    __slots__ = ("query", "job", "t0", "deadline")
+
+    def __init__(self, query: Any, job: Job) -> None:
+        self.query, self.job = query, job
+        self.t0 = time.monotonic()
+        self.deadline = math.inf
+
+
+class _Slot:
+    """Inside a slot process: the queryable, the evaluation loop, the watchdog, the control pipe.
+
+    Pipe to the parent (bytes): slot -> parent ``ready`` (queryable declared), ``drained``
+    (stopping and idle: nothing will be replied any more); parent -> slot ``stop DEADLINE``
+    (hand new jobs back; hand the running one back at the monotonic time DEADLINE) and ``exit``.
+    ``busy_until`` (shared with the parent) is the running job's time limit as a monotonic time,
+    0 when idle: the parent's backstop.
+    """
+
+    def __init__(self, spec: SlotSpec, conn: Any, busy_until: Any) -> None:
+        self.spec = spec
+        self.conn = conn
+        self.busy_until = busy_until
+        self.key = keys.slot_job(spec.worker_id, spec.index)
+        self.evaluator = load_evaluator(spec.evaluator)
         self.lock = threading.Lock()
+        self.send_lock = threading.Lock()
         self.busy = False
-        self.done = 0
-        self.proc = _SlotProcess(node.config.evaluator, index)
-        self.thread = threading.Thread(target=self._run, name=f"bofarm-slot-runner-{index}", daemon=True)
+        self.running: _Running | None = None
+        self.stopping = False
+        self.drain_deadline = math.inf
+        self.q: queue.SimpleQueue[tuple[Any, Job] | None] = queue.SimpleQueue()
+        self.exit_now = threading.Event()
+        self.session: Any = None
+        self.cache: AssetCache | None = None
 
-    def _run(self) -> None:
-        while True:
-            item = self.q.get()
-            if item is None:
-                return
-            query, job, raw, sent = item
-            cleared = False
-            try:
-                try:
-                    res = self._execute(job, raw, sent)
-                except _HandBack as e:
-                    res = _result(job, self.node.worker_id, self.index, disposition="handed_back", reason=str(e))
-                body = res.encode()
-                if self.proc.alive():
-                    # free the slot BEFORE the reply: the reply ends the coordinator's get, which
-                    # sends this slot's next job at once; arriving before the slot was freed, that
-                    # job was handed back as "busy" (and the slot paused for the hand-back backoff)
-                    self._clear_busy()
-                    cleared = True
-                query.reply(query.key_expr, body)
-                if res.disposition == "done":
-                    self.done += 1
-            except _Refuse as e:
-                query.reply_err(
-                    JobRejected(worker_id=self.node.worker_id, reason=str(e), job_id=job.job_id, attempt_id=job.attempt_id).encode()
-                )
-            except Exception as e:  # never leave a query unanswered because of a bug
-                log.exception("slot %d: error running job %s", self.index, job.job_id)
-                with contextlib.suppress(Exception):
-                    query.reply_err(JobRejected(worker_id=self.node.worker_id, reason=f"worker error: {e}").encode())
-            finally:
-                with contextlib.suppress(Exception):
-                    query.drop()
-            if cleared:
-                continue  # the next job may already be here: its _execute restarts a dead slot
-            if not self.proc.alive() and not self.node.stopping:
-                try:
-                    self._restart()
-                except FarmError:  # the next job retries the start and reports the error
-                    log.exception("slot %d: could not restart the slot process", self.index)
-            self._clear_busy()
+    def send(self, msg: bytes) -> None:
+        with self.send_lock, contextlib.suppress(OSError):
+            self.conn.send_bytes(msg)
 
-    def _restart(self) -> None:
-        self.proc.kill()
-        self.proc.start()
-        self.proc.wait_ready()
-
-    def _clear_busy(self) -> None:
-        with self.lock:
-            self.busy = False
-
-    def try_send_now(self, job: Job, raw: bytes) -> bool:
-        """Fast path, from the Zenoh callback while the slot is idle: hand the job to the slot
-        process at once (a small write to an idle pipe, never blocks). Jobs that need an asset
-        go through the runner thread (fetching may be slow)."""
-        if job.request.object_hash or not self.proc.alive() or self.proc.conn is None:
-            return False
+    # Zenoh callback (the session's network thread): decode, answer what needs no work, enqueue
+    def on_query(self, query: Any) -> None:
         try:
-            self.proc.conn.send_bytes(b"\n" + raw)
-        except OSError:
-            return False
-        return True
+            self._route(query)
+        except Exception:  # a bug here must not stall the session
+            log.exception("slot %d: error routing a query", self.spec.index)
+            with contextlib.suppress(Exception):
+                query.drop()
 
-    def _execute(self, job: Job, raw: bytes, sent: bool) -> JobResult | _RawResult:
-        node = self.node
-        mesh: Path | None = None
-        if not sent and job.request.object_hash:
-            suffix = "." + job.obj.mesh_format if job.obj is not None else ""
+    def _route(self, query: Any) -> None:
+        sid, idx = self.spec.worker_id, self.spec.index
+        payload = query.payload
+        job: Job | None = None
+        reason = "job query without a payload" if payload is None else None
+        if payload is not None:
             try:
-                mesh = node.cache.get(job.request.object_hash, suffix)
-            except FarmError as e:
-                raise _Refuse(f"asset {job.request.object_hash}: {e}") from e
-            except Exception as e:  # AssetError is an EvaluationError
-                raise _Refuse(f"asset {job.request.object_hash}: {e}") from e
-        if not sent and not self.proc.alive():
-            self._restart()
-        conn = self.proc.conn
-        if conn is None:  # pragma: no cover - start() always sets it
-            raise _Refuse("slot process has no pipe")
-        if not sent:
-            conn.send_bytes((str(mesh) if mesh else "").encode() + b"\n" + raw)
-        limit = job.time_limit_s
-        t0 = time.monotonic()
-        deadline = t0 + limit
-        while True:
-            now = time.monotonic()
-            wait_s = min(deadline - now, _POLL_S)
-            if node.stopping:
-                wait_s = min(wait_s, node.drain_deadline - now)
-            if conn.poll(max(0.0, wait_s)):
+                job = decode_as(payload.to_bytes(), Job)
+            except ProtocolError as e:
+                reason = str(e)
+        if job is None:
+            log.warning("slot %d refusing query on %s: %s", idx, query.key_expr, reason)
+            query.reply_err(JobRejected(worker_id=sid, reason=str(reason)).encode())
+            query.drop()
+            return
+        with self.lock:
+            if self.stopping:
+                reason = "worker shutting down"
+            elif self.busy:
+                reason = f"slot {idx} is busy with another job"
+            else:
+                self.busy = True
+                self.q.put((query, job))
+                return
+        query.reply(query.key_expr, _result(job, sid, idx, disposition="handed_back", reason=reason).encode())
+        query.drop()
+
+    # the main thread
+    def serve(self) -> None:
+        import zenoh
+
+        spec = self.spec
+        self.session = open_session_entries(spec.zenoh_entries, "client", spec.endpoints)
+        self.cache = AssetCache(spec.cache_dir, zenoh_fetcher(self.session, spec.asset_timeout_s))
+        qbl = self.session.declare_queryable(
+            self.key, zenoh.handlers.Callback(self.on_query, indirect=False), complete=True
+        )
+        threading.Thread(target=self._control, name="bofarm-slot-control", daemon=True).start()
+        threading.Thread(target=self._watchdog, name="bofarm-slot-watchdog", daemon=True).start()
+        self.send(b"ready")
+        try:
+            while True:
+                item = self.q.get()
+                if item is None:
+                    break
+                self._run(*item)
+            self.send(b"drained")
+            self.exit_now.wait()
+        finally:
+            with contextlib.suppress(Exception):
+                qbl.undeclare()
+            self.session.close()
+
+    def _run(self, query: Any, job: Job) -> None:
+        spec = self.spec
+        cur = _Running(query, job)
+        with self.lock:
+            self.running = cur
+        mesh: Path | None = None
+        try:
+            if job.request.object_hash:
+                suffix = "." + job.obj.mesh_format if job.obj is not None else ""
                 try:
-                    data = conn.recv_bytes()
-                except (EOFError, OSError):
-                    code = None
-                    if self.proc.proc is not None:
-                        self.proc.proc.join(timeout=2)
-                        code = self.proc.proc.exitcode
-                    self.proc.kill()
-                    outcome = EvalOutcome(
-                        status=EvalStatus.FAILED,
-                        failure_reason=f"slot process died during the evaluation (exit code {code})",
-                        wall_s=time.monotonic() - t0,
-                        evaluator=node.config.evaluator,
-                    )
-                    return _result(job, node.worker_id, self.index, outcome=outcome)
-                return _RawResult(job, node.worker_id, self.index, data)
+                    if self.cache is None:
+                        raise FarmError("the slot's asset cache is not open")
+                    mesh = self.cache.get(job.request.object_hash, suffix)
+                except Exception as e:  # AssetError, TransportError, ...: the job cannot run here
+                    if self._take(cur):
+                        query.reply_err(
+                            JobRejected(
+                                worker_id=spec.worker_id, reason=f"asset {job.request.object_hash}: {e}",
+                                job_id=job.job_id, attempt_id=job.attempt_id,
+                            ).encode()
+                        )
+                        query.drop()
+                    return
+            limit = job.time_limit_s
+            cur.t0 = time.monotonic()
+            cur.deadline = cur.t0 + limit
+            self.busy_until.value = cur.deadline
+            ctx = EvalContext(
+                request=job.request, obj=job.obj, mesh_file=mesh, time_limit_s=limit,
+                job_id=job.job_id, attempt_id=job.attempt_id,
+            )
+            out = run_evaluation(self.evaluator, ctx)
+            body = done_result_bytes(job, spec.worker_id, spec.index, out.model_dump_json().encode())
+        except Exception as e:  # never leave a query unanswered because of a bug
+            log.exception("slot %d: error running job %s", spec.index, job.job_id)
+            if self._take(cur):
+                with contextlib.suppress(Exception):
+                    query.reply_err(JobRejected(worker_id=spec.worker_id, reason=f"worker error: {e}").encode())
+                    query.drop()
+            return
+        # free the slot BEFORE the reply: the reply ends the coordinator's get, which sends this
+        # slot its next job at once (arriving before the slot was freed, it was handed back)
+        if self._take(cur):
+            query.reply(query.key_expr, body)
+            query.drop()
+
+    def _take(self, cur: _Running, free: bool = True) -> bool:
+        """Become the one who answers ``cur`` (False: the watchdog already did)."""
+        with self.lock:
+            if self.running is not cur:
+                return False
+            self.running = None
+            if free:
+                self.busy = False
+                self.busy_until.value = 0.0
+            return True
+
+    # the watchdog thread: time limit and drain deadline of the running job
+    def _watchdog(self) -> None:
+        spec = self.spec
+        while not self.exit_now.wait(_WATCH_S):
+            with self.lock:
+                cur = self.running
+            if cur is None:
+                continue
             now = time.monotonic()
-            if now >= deadline:
-                self.proc.kill()
+            if now >= cur.deadline:
+                if not self._take(cur, free=False):  # busy stays set: this process ends now
+                    continue
                 outcome = EvalOutcome(
                     status=EvalStatus.TIMEOUT,
-                    failure_reason=f"evaluation ran past its {limit:g} s time limit; slot process killed",
-                    wall_s=now - t0,
-                    settings_fingerprint=job.request.settings.fingerprint(),
-                    evaluator=node.config.evaluator,
+                    failure_reason=f"evaluation ran past its {cur.job.time_limit_s:g} s time limit; slot process killed",
+                    wall_s=now - cur.t0,
+                    settings_fingerprint=cur.job.request.settings.fingerprint(),
+                    evaluator=spec.evaluator,
                 )
-                return _result(job, node.worker_id, self.index, outcome=outcome)
-            if node.stopping and now >= node.drain_deadline:
+                self._reply_and_end(cur, _result(cur.job, spec.worker_id, spec.index, outcome=outcome))
+            elif self.stopping and now >= self.drain_deadline:
+                if not self._take(cur, free=False):
+                    continue
+                res = _result(cur.job, spec.worker_id, spec.index, disposition="handed_back",
+                              reason="worker shutting down; evaluation interrupted")
+                self._reply_and_end(cur, res, drained=True)
+
+    def _reply_and_end(self, cur: _Running, res: JobResult, drained: bool = False) -> None:
+        """Reply for an evaluation that is still running, then end this process (the only way to
+        stop an evaluator); the parent restarts the slot unless the worker is stopping."""
+        with contextlib.suppress(Exception):
+            cur.query.reply(cur.query.key_expr, res.encode())
+            cur.query.drop()
+        if drained:
+            self.send(b"drained")
+            self.exit_now.wait()
+        with contextlib.suppress(Exception):
+            self.session.close()  # flushes the reply
+        os._exit(0)
+
+    # the control thread: messages from the parent
+    def _control(self) -> None:
+        while True:
+            try:
+                msg = self.conn.recv_bytes()
+            except (EOFError, OSError):  # the parent is gone
+                os._exit(1)
+            if msg.startswith(b"stop"):
+                with self.lock:
+                    self.drain_deadline = float(msg.split()[1])
+                    first = not self.stopping
+                    self.stopping = True
+                if first:
+                    self.q.put(None)  # after the job already queued, if any
+            elif msg == b"exit":
+                self.exit_now.set()
+
+
+def slot_main(conn: multiprocessing.connection.Connection, spec: SlotSpec, busy_until: Any) -> None:
+    """Entry point of a slot process (see :class:`_Slot`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when slots stop
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    _die_with_parent()
+    root = logging.getLogger()
+    if not root.handlers:
+        handler = logging.StreamHandler()
+        handler.setFormatter(spec.log_formatter or logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+        root.addHandler(handler)
+    root.setLevel(spec.log_level)
+    try:
+        slot = _Slot(spec, conn, busy_until)
+    except Exception as e:
+        conn.send_bytes(f"error: {e}".encode())
+        return
+    try:
+        slot.serve()
+    except Exception as e:
+        log.exception("slot %d of %s failed", spec.index, spec.worker_id)
+        with contextlib.suppress(OSError):
+            conn.send_bytes(f"error: {e}".encode())
+
+
+class _SlotProcess:
+    """Parent-side handle of one slot process."""
+
+    def __init__(self, spec: SlotSpec) -> None:
+        self.spec = spec
+        self.index = spec.index
+        self.proc: Any = None
+        self.conn: multiprocessing.connection.Connection | None = None
+        self.busy_until = _SPAWN.RawValue("d", 0.0)
+        self.restarts = -1
+        self.drained = False
+
+    def start(self) -> None:
+        parent, child = _SPAWN.Pipe(duplex=True)
+        self.busy_until.value = 0.0
+        self.drained = False
+        proc = _SPAWN.Process(
+            target=slot_main, args=(child, self.spec, self.busy_until), name=f"bofarm-slot-{self.index}", daemon=True
+        )
+        proc.start()
+        child.close()
+        self.proc, self.conn = proc, parent
+        self.restarts += 1
+
+    def wait_ready(self, timeout_s: float = 120.0) -> None:
+        """Block until the slot process has its session and queryable (it sends ``ready``)."""
+        conn = self.conn
+        if conn is None or not conn.poll(timeout_s):
+            raise FarmError(f"slot process {self.index} did not start within {timeout_s:g} s")
+        try:
+            msg = conn.recv_bytes()
+        except (EOFError, OSError):
+            code = self.proc.exitcode if self.proc is not None else None
+            raise FarmError(
+                f"slot process {self.index} died while loading evaluator {self.spec.evaluator!r} (exit code {code})"
+            ) from None
+        if msg != b"ready":
+            raise FarmError(f"slot process {self.index}: {msg[:300].decode('utf-8', 'replace')}")
+
+    def send(self, msg: bytes) -> None:
+        if self.conn is not None:
+            with contextlib.suppress(OSError):
+                self.conn.send_bytes(msg)
+
+    def poll_drained(self) -> bool:
+        """True once the slot said ``drained`` or is gone."""
+        if self.drained or not self.alive():
+            return True
+        conn = self.conn
+        try:
+            while conn is not None and conn.poll(0):
+                if conn.recv_bytes() == b"drained":
+                    self.drained = True
+        except (EOFError, OSError):
+            return True
+        return self.drained
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.is_alive()
+
+    def kill(self) -> None:
+        if self.proc is not None:
+            with contextlib.suppress(Exception):
                 self.proc.kill()
-                raise _HandBack("worker shutting down; evaluation interrupted")
+            self.proc.join(timeout=5)
+        if self.conn is not None:
+            self.conn.close()
+        self.proc = self.conn = None
 
 
 class WorkerNode:
@@ -364,13 +490,9 @@ class WorkerNode:
         self.drain_deadline = math.inf
         self.ready = threading.Event()
         self._stop = threading.Event()
-        self.runners: list[_SlotRunner] = []
-        self.cache: AssetCache = AssetCache(config.cache_dir or default_cache_dir(), self._no_fetch)
-        self.handed_back = 0
-
-    @staticmethod
-    def _no_fetch(sha: str) -> bytes:  # replaced once the session is open
-        raise FarmError("asset fetch before the Zenoh session is open")
+        self.slots: list[_SlotProcess] = []
+        self.cache_dir = config.cache_dir or default_cache_dir()
+        self.handed_back = 0  # jobs the parent's fallback queryable handed back
 
     def request_stop(self) -> None:
         """Begin a clean shutdown; called again, hand running jobs back at once."""
@@ -381,59 +503,45 @@ class WorkerNode:
             self.stopping = True
         self._stop.set()
 
-    # Zenoh callback: decode and enqueue, answer only what needs no work
+    # the fallback queryable: a get for a slot whose own queryable is not there
     def _on_query(self, query: Any) -> None:
         try:
-            self._route(query)
+            self._fallback(query)
         except Exception:  # a bug here must not stall the session
-            log.exception("error routing a query")
+            log.exception("error answering a query")
+        finally:
             with contextlib.suppress(Exception):
                 query.drop()
 
-    def _route(self, query: Any) -> None:
+    def _fallback(self, query: Any) -> None:
         key = str(query.key_expr)
 
         def refuse(reason: str, job: Job | None = None) -> None:
             log.warning("refusing query on %s: %s", key, reason)
             query.reply_err(
                 JobRejected(
-                    worker_id=self.worker_id,
-                    reason=reason,
-                    job_id=job.job_id if job else None,
-                    attempt_id=job.attempt_id if job else None,
+                    worker_id=self.worker_id, reason=reason,
+                    job_id=job.job_id if job else None, attempt_id=job.attempt_id if job else None,
                 ).encode()
             )
-            query.drop()
 
         try:
             worker_id, slot = keys.parse_slot_job(key)
         except ProtocolError as e:
             return refuse(str(e))
-        if worker_id != self.worker_id or slot >= len(self.runners):
-            return refuse(f"no slot {slot} on worker {self.worker_id} ({len(self.runners)} slots)")
+        n = self.config.slots
+        if worker_id != self.worker_id or slot >= n:
+            return refuse(f"no slot {slot} on worker {self.worker_id} ({n} slots)")
         payload = query.payload
         if payload is None:
             return refuse("job query without a payload")
-        raw = payload.to_bytes()
         try:
-            job = decode_as(raw, Job)
+            job = decode_as(payload.to_bytes(), Job)
         except ProtocolError as e:
             return refuse(str(e))
-        runner = self.runners[slot]
-        if self.stopping:
-            reason = "worker shutting down"
-        else:
-            with runner.lock:
-                busy = runner.busy
-                runner.busy = True
-                if not busy:
-                    runner.q.put((query, job, raw, runner.try_send_now(job, raw)))
-                    return
-            reason = f"slot {slot} is busy with another job"
+        reason = "worker shutting down" if self.stopping else f"slot {slot} is restarting"
         self.handed_back += 1
-        res = _result(job, self.worker_id, slot, disposition="handed_back", reason=reason)
-        query.reply(query.key_expr, res.encode())
-        query.drop()
+        query.reply(query.key_expr, _result(job, self.worker_id, slot, disposition="handed_back", reason=reason).encode())
 
     def _check_version(self, session: Any) -> None:
         """Version hello before anything is declared: a coordinator of another protocol version
@@ -451,68 +559,103 @@ class WorkerNode:
         if v is None:
             log.warning("worker %s: no coordinator answered the version hello (keys.HELLO); serving anyway", self.worker_id)
 
+    def _slot_spec(self, i: int) -> SlotSpec:
+        import pickle
+
+        root = logging.getLogger()
+        fmt = root.handlers[0].formatter if root.handlers else None
+        try:
+            pickle.dumps(fmt)  # it goes to the spawned slot process (local, never on the wire)
+        except Exception:
+            fmt = None
+        cfg = self.config
+        return SlotSpec(
+            worker_id=self.worker_id, index=i, evaluator=cfg.evaluator,
+            zenoh_entries=cfg.transport.to_json5(), endpoints=tuple(cfg.transport.connect or cfg.transport.listen),
+            cache_dir=Path(self.cache_dir), asset_timeout_s=cfg.asset_timeout_s,
+            log_level=root.getEffectiveLevel(), log_formatter=fmt,
+        )
+
+    def _supervise(self) -> None:
+        """Restart dead slots; kill a slot past its job's time limit + BACKSTOP_S."""
+        now = time.monotonic()
+        for s in self.slots:
+            if self.stopping:
+                return
+            until = s.busy_until.value
+            if s.alive() and until > 0 and now > until + BACKSTOP_S:
+                log.error("slot %d still busy %.1f s past its job's time limit: killing it", s.index, now - until)
+                s.kill()
+            if not s.alive():
+                code = s.proc.exitcode if s.proc is not None else None
+                if code not in (0, None):
+                    log.warning("slot %d process ended with exit code %s; restarting it", s.index, code)
+                s.kill()
+                try:
+                    s.start()
+                    s.wait_ready()
+                except FarmError:  # tried again on the next round
+                    log.exception("slot %d: could not restart the slot process", s.index)
+
     def run(self, stop: threading.Event | None = None) -> None:
         """Serve jobs until stopped, then shut down cleanly (see the module docstring)."""
+        import zenoh
+
         cfg = self.config
-        self.runners = [_SlotRunner(self, i) for i in range(cfg.slots)]
-        for r in self.runners:
-            r.proc.start()  # spawn: safe with or without a Zenoh session
-        for r in self.runners:
-            r.proc.wait_ready()
         session = None
         token = queryable = None
         try:
             session = open_session(cfg.transport)
             self._check_version(session)
-            self.cache.fetch = zenoh_fetcher(session, cfg.asset_timeout_s)
-            for r in self.runners:
-                r.thread.start()
-            import zenoh
-
-            # indirect=False: the callback runs on Zenoh's network thread (no hand-off thread);
-            # it only decodes, enqueues, or answers at once what needs no work.
+            # not complete: reached only for a key no slot queryable (complete) matches
             queryable = session.declare_queryable(
-                keys.worker_slot_jobs(self.worker_id), zenoh.handlers.Callback(self._on_query, indirect=False)
+                keys.worker_slot_jobs(self.worker_id), zenoh.handlers.Callback(self._on_query, indirect=False),
+                complete=False,
             )
+            self.slots = [_SlotProcess(self._slot_spec(i)) for i in range(cfg.slots)]
+            for s in self.slots:
+                s.start()  # spawn: safe with a Zenoh session open
+            for s in self.slots:
+                s.wait_ready()
             token = session.liveliness().declare_token(keys.worker_liveliness(self.worker_id, cfg.slots))
             log.info("worker %s ready: %d slots, evaluator %s", self.worker_id, cfg.slots, cfg.evaluator)
             self.ready.set()
             while not self._stop.is_set() and not (stop is not None and stop.is_set()):
-                self._stop.wait(0.2)
+                self._stop.wait(_SUPERVISE_S)
+                self._supervise()
             if not self.stopping:
                 self.request_stop()
-            # drain: running jobs finish (or are handed back at drain_deadline)
-            for r in self.runners:
-                r.q.put(None)
-            for r in self.runners:
-                if r.thread.is_alive():
-                    r.thread.join()
-            # anything that slipped in after the sentinel is handed back
-            for r in self.runners:
-                while True:
-                    try:
-                        item = r.q.get_nowait()
-                    except queue.Empty:
-                        break
-                    if item is None:
-                        continue
-                    query, job = item[0], item[1]
-                    with contextlib.suppress(Exception):
-                        query.reply(
-                            query.key_expr,
-                            _result(job, self.worker_id, r.index, disposition="handed_back", reason="worker shutting down").encode(),
-                        )
-                        query.drop()
+            self._drain()
             log.info("worker %s stopped", self.worker_id)
         finally:
-            for r in self.runners:
-                r.proc.kill()
+            for s in self.slots:
+                s.kill()
             for ent in (token, queryable):
                 if ent is not None:
                     with contextlib.suppress(Exception):
                         ent.undeclare()
             if session is not None:
                 session.close()
+
+    def _drain(self) -> None:
+        """Stop the slots: running jobs finish or are handed back at the drain deadline."""
+        sent = math.nan
+        while True:
+            if self.drain_deadline != sent:  # a second signal moves the deadline
+                sent = self.drain_deadline
+                for s in self.slots:
+                    s.send(f"stop {sent!r}".encode())
+            if all(s.poll_drained() for s in self.slots):
+                break
+            if time.monotonic() > self.drain_deadline + BACKSTOP_S:  # a watchdog that cannot run
+                log.error("slots did not hand back their jobs at the drain deadline: killing them")
+                break
+            self._stop.wait(0.02)
+        for s in self.slots:
+            s.send(b"exit")
+        for s in self.slots:
+            if s.proc is not None:
+                s.proc.join(timeout=5)
 
 
 def install_signal_handlers(node: WorkerNode) -> None:

@@ -78,9 +78,20 @@ class Farm:
             stdout=log,
             stderr=subprocess.STDOUT,
             env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+            start_new_session=True,  # its own process group: freeze() stops it with its slot processes
         )
         self.procs[worker_id] = p
         return p
+
+    def freeze(self, worker_id: str, sig: int = signal.SIGSTOP) -> None:
+        """SIGSTOP (or ``sig``) a worker with its slot processes, like a frozen worker host."""
+        try:
+            os.killpg(self.procs[worker_id].pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def thaw(self, worker_id: str) -> None:
+        self.freeze(worker_id, signal.SIGCONT)
 
     def wait_joined(self, *worker_ids: str, timeout: float = 60) -> None:
         want = set(worker_ids)
@@ -139,7 +150,7 @@ class Farm:
 
 def with_suppress_kill(p: subprocess.Popen[bytes], sig: int) -> None:
     try:
-        os.kill(p.pid, sig)
+        os.killpg(p.pid, sig)  # the worker and its slot processes (own process group)
     except ProcessLookupError:
         pass
 
@@ -253,7 +264,7 @@ def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) ->
     job = make_job(0, time_limit_s=1.0, timeout_s=1.5)
     farm.dispatcher.submit(job)
     farm.wait_for(lambda: farm.dispatcher.in_flight() == 1, 10, "job in flight")
-    os.kill(farm.procs["w0"].pid, signal.SIGSTOP)
+    farm.freeze("w0")  # the worker and its slot processes
     try:
         farm.start_worker("w1", 1, "trivial:0.6")
         farm.events_until(lambda evs: bool(of(evs, JobFailed)), timeout=10)
@@ -267,7 +278,7 @@ def test_sigstop_lease_expiry_requeues_and_late_reply_is_rejected(farm: Farm) ->
         assert {(e.job_id, e.worker_id, e.attempt_id) for e in done} == {("r/0", "w1", 2), ("r/5", "w1", 1)}
         assert len(of(farm.seen, JobFailed)) == 1
     finally:
-        os.kill(farm.procs["w0"].pid, signal.SIGCONT)
+        farm.thaw("w0")
     farm.events_until(lambda evs: bool(of(evs, ResultRejected)), timeout=10)
     rej = of(farm.seen, ResultRejected)[0]
     assert (rej.job_id, rej.attempt_id, rej.worker_id) == (job.job_id, 1, "w0")

@@ -4,8 +4,6 @@ announced), and workers reconnect by themselves to a restarted coordinator (conn
 
 from __future__ import annotations
 
-import os
-import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,7 +32,7 @@ def test_frozen_worker_is_dropped_by_its_zenoh_lease_and_its_job_requeued(farm: 
     farm.dispatcher.submit(make_job(0, time_limit_s=20.0))  # the job's own lease (22 s) is far away
     farm.wait_for(lambda: farm.dispatcher.in_flight() == 1, 10, "job in flight")
     t0 = time.monotonic()
-    os.kill(farm.procs["w0"].pid, signal.SIGSTOP)
+    farm.freeze("w0")  # the worker and its slot processes, like a frozen host
     try:
         farm.events_until(lambda evs: bool(of(evs, WorkerLost)), timeout=10)
         lost_after = time.monotonic() - t0
@@ -47,7 +45,7 @@ def test_frozen_worker_is_dropped_by_its_zenoh_lease_and_its_job_requeued(farm: 
         farm.events_until(n_done(1), timeout=20)
         assert of(farm.seen, JobDone)[0].worker_id == "w1"
     finally:
-        os.kill(farm.procs["w0"].pid, signal.SIGCONT)
+        farm.thaw("w0")
     # the thawed worker reconnects and declares itself again
     farm.events_until(lambda evs: sum(1 for e in evs if isinstance(e, WorkerJoined) and e.worker_id == "w0") >= 2, timeout=15)
     farm.drain_events(0.5)

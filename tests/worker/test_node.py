@@ -81,17 +81,25 @@ def test_time_limit_kills_slot_and_replies_timeout_then_slot_recovers(farm: Farm
     assert second.outcome.status is EvalStatus.OK and second.outcome.score == 42.0
     assert time.monotonic() - t0 < 15
     assert not of(farm.seen, JobFailed)  # a timeout is data, not a failed attempt
+    # the slot restarted (its watchdog ended the process): the second job was served afterwards
 
 
-def test_crashing_slot_is_a_failed_outcome_and_is_restarted(farm: Farm) -> None:
+def test_crashing_slot_fails_the_attempt_and_is_restarted(farm: Farm) -> None:
+    """A slot process that dies mid-evaluation cannot reply (it owns the job's query): the get
+    ends without a reply -> failed attempt, redone; a job that crashes every time is poisoned
+    after max_attempts. The slot is restarted and serves the next job."""
     farm.start_worker("w0", 1, PLUG + "plugin_crash")
     farm.wait_joined("w0")
     farm.dispatcher.submit(sleep_job(0, sleep_s=1.0, time_limit_s=5.0))  # p1 > 0: os._exit(7)
     farm.dispatcher.submit(sleep_job(1, sleep_s=0.0, time_limit_s=5.0))
-    farm.events_until(n_done(2), timeout=30)
-    first, second = of(farm.seen, JobDone)
-    assert first.outcome.status is EvalStatus.FAILED and "exit code 7" in (first.outcome.failure_reason or "")
-    assert second.outcome.status is EvalStatus.OK
+    farm.events_until(lambda evs: bool(of(evs, JobDone)) and any(isinstance(e, JobFailed) and e.poisoned for e in evs), timeout=60)
+    failed = [e for e in of(farm.seen, JobFailed) if e.job_id == "r/0"]
+    assert [e.poisoned for e in failed] == [False, False, True]
+    assert all("no reply" in e.reason for e in failed)
+    done = of(farm.seen, JobDone)
+    assert [e.job_id for e in done] == ["r/1"] and done[0].outcome.status is EvalStatus.OK
+    log = (farm.tmp / "w0.log").read_text()
+    assert "exit code 7" in log  # the parent says why it restarted the slot
 
 
 def test_sigterm_finishes_the_running_job_and_exits_cleanly(farm: Farm) -> None:
