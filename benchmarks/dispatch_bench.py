@@ -13,9 +13,12 @@ The coordinator side is this process: a Zenoh router session owning a real
   transport's own round trip on this machine, for comparison.
 - ``latency``: 3 real ``farm worker`` processes (trivial evaluator, no sleep); one job at a
   time; round trip submit -> JobDone, and the dispatch overhead = round trip - the evaluation's
-  own wall time (reported by the slot process). Median and p99.
+  own wall time (reported by the slot process). Median and p99. (The ``JobSpec`` is built
+  before the clock starts.)
 - ``throughput``: the same 3 workers (``--slots`` each), ``--jobs`` submitted at once; jobs/s,
   and CPU milliseconds per job in the coordinator and in the workers (parents + slot processes).
+  (The ``JobSpec`` s are built before the clock starts; the coordinator's CPU includes this
+  benchmark's own event loop.)
 - ``failover``: SIGKILL of a worker -> ``WorkerLost`` latency; coordinator router closed and
   reopened on the same endpoint -> the worker's slots are back (connect retry 0.5 s).
 - ``capacity``: ``--jobs`` (>= 1000) jobs of distinct runs queued at once onto >= 100 slots
@@ -162,8 +165,9 @@ def bench_latency(args: argparse.Namespace) -> dict[str, float]:
             wait_done(d, 1)
         rtt, over = [], []
         for i in range(args.latency_jobs):
+            job = spec(i, "lat")  # built before the clock starts: not dispatch overhead
             t0 = time.perf_counter()
-            d.submit(spec(i, "lat"))
+            d.submit(job)
             (t1, ev), = wait_done(d, 1)
             rtt.append((t1 - t0) * 1e3)
             over.append((t1 - t0 - ev.outcome.wall_s) * 1e3)
@@ -189,10 +193,11 @@ def bench_throughput(args: argparse.Namespace) -> dict[str, float]:
         wait_done(d, 200)
         best: dict[str, float] = {}
         for rnd in range(args.rounds):
+            jobs = [spec(i, f"tp{rnd}") for i in range(args.jobs)]  # built before the clock starts
             c0, w0 = self_cpu(), sum(cpu_of_tree(p.pid) for p in c.procs)
             t0 = time.perf_counter()
-            for i in range(args.jobs):
-                d.submit(spec(i, f"tp{rnd}"))
+            for job in jobs:
+                d.submit(job)
             done = wait_done(d, args.jobs)
             dt = done[-1][0] - t0
             c1, w1 = self_cpu(), sum(cpu_of_tree(p.pid) for p in c.procs)

@@ -62,9 +62,9 @@ class _QueryProxy:
         return getattr(self._q, name)
 
     def reply(self, *a: Any, **kw: Any) -> Any:
-        self._tr("w.reply_call")
+        self._tr("reply_call")
         r = self._q.reply(*a, **kw)
-        self._tr("w.reply_ret")
+        self._tr("reply_ret")
         return r
 
 
@@ -119,12 +119,43 @@ def patch_worker(tr: Trace) -> None:
 
 
 def patch_slot_side(tr: Trace) -> None:
-    """Hooks of the slot process (design 2: the slot owns its Zenoh session), if present."""
+    """Design 2 (the slot process owns its Zenoh session): trace inside the slot process."""
     import worker.node as node
 
-    hooks = getattr(node, "TRACE_HOOKS", None)
-    if hooks is not None:
-        hooks.append(tr)
+    if hasattr(node, "_Slot"):
+        node.slot_main = traced_slot_main_v2
+
+
+def traced_slot_main_v2(conn: Any, spec: Any, busy_until: Any) -> None:
+    import worker.node as node
+
+    tr = Trace(os.environ["BOFARM_PROFILE_DIR"] + f"/slot-{os.getpid()}.jsonl")
+    orig_on_query, orig_run = node._Slot.on_query, node._Slot._run
+    orig_eval, orig_bytes = node.run_evaluation, node.done_result_bytes
+
+    def on_query(self: Any, query: Any) -> None:
+        tr("s.callback")
+        orig_on_query(self, _QueryProxy(query, tr))
+        tr("s.enqueued")
+
+    def _run(self: Any, query: Any, job: Any) -> None:
+        tr("s.main_thread")
+        orig_run(self, query, job)
+        tr.flush()
+
+    def run_evaluation(*a: Any) -> Any:
+        r = orig_eval(*a)
+        tr("s.evaluated")
+        return r
+
+    def done_result_bytes(*a: Any) -> bytes:
+        r = orig_bytes(*a)
+        tr("s.encoded")
+        return r
+
+    node._Slot.on_query, node._Slot._run = on_query, _run  # type: ignore[method-assign]
+    node.run_evaluation, node.done_result_bytes = run_evaluation, done_result_bytes
+    node.slot_main(conn, spec, busy_until)
 
 
 def traced_slot_main(conn: Any, evaluator_spec: str, index: int) -> None:

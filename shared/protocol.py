@@ -192,6 +192,16 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
     if isinstance(data, str):
         data = data.encode()
     raw = bytes(data)
+    if expect is not None and _REGISTRY.get(expect.KIND) is expect and b"NaN" not in raw and b"Infinity" not in raw:
+        # fast path (the dispatch hot path: ~10 us less per message): one pass JSON -> model;
+        # anything it does not accept goes the slow way below, which says precisely what is wrong
+        try:
+            fast = expect.model_validate_json(raw)
+        except ValueError:  # ValidationError is a ValueError
+            pass
+        else:
+            if fast.v == PROTOCOL_VERSION:
+                return fast
     try:
         obj = pydantic_core.from_json(raw, allow_inf_nan=False)
     except ValueError as e:
