@@ -144,7 +144,7 @@ def wait_done(d: Dispatcher, n: int, timeout: float = 300) -> list[tuple[float, 
 
 
 # --- latency and throughput with real worker processes ----------------------------------------------
-def real_workers(c: Coordinator, n: int, slots: int) -> None:
+def real_workers(c: Coordinator, n: int, slots: int, settle_s: float = 1.0) -> None:
     for i in range(n):
         c.procs.append(
             launch(c.endpoint, slots, "trivial", worker_id=f"bench{i}", cwd=ROOT,
@@ -152,7 +152,7 @@ def real_workers(c: Coordinator, n: int, slots: int) -> None:
                    env={**os.environ, "PYTHONPATH": str(ROOT)})
         )
     c.wait_slots(n * slots)
-    time.sleep(1.0)
+    time.sleep(settle_s)
 
 
 def bench_latency(args: argparse.Namespace) -> dict[str, float]:
