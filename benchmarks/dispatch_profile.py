@@ -328,7 +328,18 @@ def main() -> None:
         if len(per[k]) < n:
             print(f"  (event {k}: {len(per[k])} of {n} jobs; ignored)")
             del per[k]
-    names = sorted((k for k in per if k != "c.end_cb"), key=lambda k: statistics.median(per[k][args.warmup:n]) - statistics.median(per["c.submit"][args.warmup:n]))
+    # the job's path in order; side stamps (in parallel with the path) are printed apart
+    chain = ["c.submit", "c.dispatch_thread", "c.get_call",
+             "w.callback", "w.decoded", "s.recv", "s.decoded", "s.evaluated", "s.encoded", "s.sent",
+             "w.runner_got", "w.encoded",
+             "s.callback", "s.enqueued", "s.main_thread",
+             "reply_call", "reply_ret", "c.reply_cb", "c.dispatch_reply", "c.emitted", "c.jobdone"]
+    if "s.callback" in per:  # design 2: s.evaluated/s.encoded come after the main thread
+        chain = [k for k in chain if k not in ("s.evaluated", "s.encoded")]
+        i = chain.index("s.main_thread") + 1
+        chain[i:i] = ["s.evaluated", "s.encoded"]
+    side = {"c.get_ret": "c.get_call", "w.pipe_sent": "w.decoded"}
+    names = [k for k in chain if k in per]
     print(f"hops of one job ({args.jobs} sequential jobs, 1 worker x 1 slot, trivial evaluator; "
           f"load average {os.getloadavg()[0]:.1f}); per-job delta from the previous stamp, in ms")
     print(f"  {'stamp':22s} {'median':>8s} {'p90':>8s}   {'cumulative median':>18s}")
@@ -342,6 +353,10 @@ def main() -> None:
         cum = [(per[k][j] - per["c.submit"][j]) / 1e6 for j in range(args.warmup, n)]
         print(f"  {k:22s} {statistics.median(ds):8.3f} {pct(ds, 90):8.3f}   {statistics.median(cum):18.3f}")
         prev = k
+    for k, ref in side.items():
+        if k in per and ref in per:
+            ds = [(per[k][j] - per[ref][j]) / 1e6 for j in range(args.warmup, n)]
+            print(f"  (side) {ref} -> {k}: median {statistics.median(ds):.3f} ms, p90 {pct(ds, 90):.3f} ms")
     total = [(per["c.jobdone"][j] - per["c.submit"][j]) / 1e6 for j in range(args.warmup, n)]
     print(f"  submit -> JobDone: median {statistics.median(total):.3f} ms, p99 {pct(total, 99):.3f} ms")
 
