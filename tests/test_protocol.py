@@ -247,3 +247,26 @@ def test_security_is_never_dumped() -> None:
     sec = SecurityConfig(auth=PasswordAuth(user="w1", password="s3cret"), allow_plaintext_auth=True)
     t = TransportConfig.client("tcp/127.0.0.1:7447", security=sec)
     assert "security" not in t.model_dump() and "s3cret" not in t.model_dump_json()
+
+
+def test_typed_decode_fast_path_refuses_like_the_slow_path() -> None:
+    """decode_as/decode(expect=...) validate JSON -> model in one pass; whatever that pass does
+    not accept (another version, NaN, bad fields) is refused with the same messages as decode()."""
+    good = result().encode()
+    assert decode_as(good, JobResult) == decode(good)
+    d = json.loads(good)
+    d["v"] = PROTOCOL_VERSION + 1
+    with pytest.raises(ProtocolError, match=f"protocol version {PROTOCOL_VERSION + 1}"):
+        decode_as(json.dumps(d).encode(), JobResult)
+    d = json.loads(good)
+    d["outcome"]["score"] = float("nan")
+    with pytest.raises(ProtocolError, match="NaN and Infinity are not allowed"):
+        decode_as(json.dumps(d).encode(), JobResult)
+    d = json.loads(good)
+    d["outcome"]["score"] = 101
+    with pytest.raises(ProtocolError, match="outcome.score"):
+        decode_as(json.dumps(d).encode(), JobResult)
+    d = json.loads(job().encode())
+    d["extra"] = 1
+    with pytest.raises(ProtocolError, match="extra"):
+        decode_as(json.dumps(d).encode(), Job)

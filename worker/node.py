@@ -339,6 +339,8 @@ class _Slot:
             if now >= cur.deadline:
                 if not self._take(cur, free=False):  # busy stays set: this process ends now
                     continue
+                log.warning("slot %d: job %s ran past its %g s time limit: replying TIMEOUT, restarting the slot",
+                            spec.index, cur.job.job_id, cur.job.time_limit_s)
                 outcome = EvalOutcome(
                     status=EvalStatus.TIMEOUT,
                     failure_reason=f"evaluation ran past its {cur.job.time_limit_s:g} s time limit; slot process killed",
@@ -650,7 +652,7 @@ class WorkerNode:
             if time.monotonic() > self.drain_deadline + BACKSTOP_S:  # a watchdog that cannot run
                 log.error("slots did not hand back their jobs at the drain deadline: killing them")
                 break
-            self._stop.wait(0.02)
+            time.sleep(0.02)  # (self._stop is set by now: waiting on it would spin)
         for s in self.slots:
             s.send(b"exit")
         for s in self.slots:

@@ -190,3 +190,12 @@ def plugin_crash(c: EvalContext) -> float:
     if c.request.params["p1"] > 0:
         os._exit(7)
     return 1.0
+
+
+def plugin_gil_hog(c: EvalContext) -> float:
+    """Holds the GIL for a very long time (catastrophic regex backtracking: one C call), so
+    the slot's watchdog thread cannot run: only the parent's backstop can stop it."""
+    import re
+
+    re.match(r"(a+)+$", "a" * 64 + "b")
+    return 1.0

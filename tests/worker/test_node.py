@@ -5,6 +5,7 @@ handing back its job). Real `farm worker` processes on loopback Zenoh."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 from collections.abc import Iterator
@@ -193,3 +194,47 @@ def test_farm_worker_cli_errors_are_one_line_and_exit_2() -> None:
         cwd=root, capture_output=True, text=True, timeout=60,
     )
     assert down.returncode == 2 and "coordinator is running" in down.stderr.replace("\n", " ")
+
+
+def _slot_pids(worker_pid: int) -> list[int]:
+    """The slot processes of a worker (its spawn children; not multiprocessing's resource tracker)."""
+    out: list[int] = []
+    for t in os.listdir(f"/proc/{worker_pid}/task"):
+        for x in open(f"/proc/{worker_pid}/task/{t}/children").read().split():
+            if b"spawn_main" in open(f"/proc/{x}/cmdline", "rb").read():
+                out.append(int(x))
+    return out
+
+
+def test_killed_idle_slot_is_restarted_and_its_job_handed_back_meanwhile(farm: Farm) -> None:
+    """Each slot process answers its own jobs; while one is down (killed here) the parent's
+    fallback queryable hands its jobs back (no failed attempt) and the slot comes back."""
+    p = farm.start_worker("w0", 1)
+    farm.wait_joined("w0")
+    farm.dispatcher.submit(make_job(0))
+    farm.events_until(n_done(1), timeout=15)
+    (slot_pid,) = _slot_pids(p.pid)
+    os.kill(slot_pid, signal.SIGKILL)
+    time.sleep(0.3)  # the router has seen the slot's session close; the restart takes longer
+    farm.dispatcher.submit(make_job(1))
+    farm.events_until(n_done(2), timeout=30)
+    assert not of(farm.seen, JobFailed)
+    assert farm.dispatcher.stats().handed_back >= 1
+    assert of(farm.seen, JobDone)[1].worker_id == "w0"
+    assert _slot_pids(p.pid) != [slot_pid]
+    farm.wait_for(lambda: "exit code -9" in (farm.tmp / "w0.log").read_text(), 5, "the parent logging the exit code")
+
+
+def test_parent_kills_a_slot_whose_watchdog_cannot_run(farm: Farm) -> None:
+    """An evaluator holding the GIL starves the slot's watchdog: the parent's backstop kills
+    the slot 2 s past the time limit; the attempt fails (no reply) and the slot is restarted."""
+    p = farm.start_worker("w0", 1, PLUG + "plugin_gil_hog", "--drain-s", "0.5")
+    farm.wait_joined("w0")
+    t0 = time.monotonic()
+    farm.dispatcher.submit(sleep_job(0, sleep_s=0.0, time_limit_s=0.3))
+    farm.events_until(lambda evs: bool(of(evs, JobFailed)), timeout=20)
+    failed = of(farm.seen, JobFailed)[0]
+    assert "no reply" in failed.reason and not failed.poisoned
+    assert 2.0 <= time.monotonic() - t0 < 10
+    farm.wait_for(lambda: "past its job's time limit: killing it" in (farm.tmp / "w0.log").read_text(), 5, "backstop log")
+    assert p.poll() is None  # the worker itself carries on
