@@ -230,34 +230,43 @@ def patch_coordinator(tr: Trace) -> None:
     orig_submit = dsp.Dispatcher._on_submit
 
     def _on_submit(self: Any, spec: Any) -> None:
-        tr("c.dispatch_thread")
+        tr("c.handle_submit")
         orig_submit(self, spec)
 
     dsp.Dispatcher._on_submit = _on_submit  # type: ignore[method-assign]
-    orig_handler = dsp.Dispatcher._make_handler
+    if hasattr(dsp.Dispatcher, "_post"):  # stimuli posted, handled by whoever finds the state free
+        orig_post = dsp.Dispatcher._post
 
-    def _make_handler(self: Any, *a: Any) -> Any:
-        inbox = self._inbox
+        def _post(self: Any, item: Any, pair: bool) -> None:
+            if item[0] == "reply":
+                tr("c.reply_cb")
+            orig_post(self, item, pair)
 
-        class Tap:  # record the reply callback, then enqueue exactly what the dispatcher would
-            def put(self_, item: Any) -> None:
-                tr("c.reply_cb" if item[0] == "reply" else "c.end_cb")
-                inbox.put(item)
+        dsp.Dispatcher._post = _post  # type: ignore[method-assign]
+    else:  # the dispatch thread owns the state; callbacks put on self._inbox
+        orig_handler = dsp.Dispatcher._make_handler
 
-        # rebuild the dispatcher's handler around the tap (same closure code, other inbox)
-        saved = self._inbox
-        self._inbox = Tap()
-        try:
-            h = orig_handler(self, *a)
-        finally:
-            self._inbox = saved
-        return h
+        def _make_handler(self: Any, *a: Any) -> Any:
+            inbox = self._inbox
 
-    dsp.Dispatcher._make_handler = _make_handler  # type: ignore[method-assign]
+            class Tap:  # record the reply callback, then enqueue exactly what the dispatcher would
+                def put(self_, item: Any) -> None:
+                    if item[0] == "reply":
+                        tr("c.reply_cb")
+                    inbox.put(item)
+
+            saved = self._inbox
+            self._inbox = Tap()
+            try:
+                return orig_handler(self, *a)
+            finally:
+                self._inbox = saved
+
+        dsp.Dispatcher._make_handler = _make_handler  # type: ignore[method-assign]
     orig_reply = dsp.Dispatcher._on_reply
 
     def _on_reply(self: Any, *a: Any) -> None:
-        tr("c.dispatch_reply")
+        tr("c.handle_reply")
         orig_reply(self, *a)
         tr("c.emitted")
 
@@ -329,11 +338,11 @@ def main() -> None:
             print(f"  (event {k}: {len(per[k])} of {n} jobs; ignored)")
             del per[k]
     # the job's path in order; side stamps (in parallel with the path) are printed apart
-    chain = ["c.submit", "c.dispatch_thread", "c.get_call",
+    chain = ["c.submit", "c.handle_submit", "c.get_call",
              "w.callback", "w.decoded", "s.recv", "s.decoded", "s.evaluated", "s.encoded", "s.sent",
              "w.runner_got", "w.encoded",
              "s.callback", "s.enqueued", "s.main_thread",
-             "reply_call", "reply_ret", "c.reply_cb", "c.dispatch_reply", "c.emitted", "c.jobdone"]
+             "reply_call", "reply_ret", "c.reply_cb", "c.handle_reply", "c.emitted", "c.jobdone"]
     if "s.callback" in per:  # design 2: s.evaluated/s.encoded come after the main thread
         chain = [k for k in chain if k not in ("s.evaluated", "s.encoded")]
         i = chain.index("s.main_thread") + 1

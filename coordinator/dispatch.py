@@ -7,11 +7,17 @@ that ends without a valid reply means the attempt failed (the worker is gone, th
 out, or the reply was invalid). Results are never carried by ``put`` (a put made while
 disconnected is silently dropped).
 
-Threads: Zenoh callbacks (liveliness, replies, get ends) only put tuples on ``_inbox``; one
-dispatch thread owns every piece of state, handles those stimuli, expires leases, and pairs
-queued jobs with free slots. ``submit``/``cancel`` also just enqueue. The service reads the
-outcome on :attr:`Dispatcher.events` (a ``queue.Queue``) and never touches the dispatcher's
-state. Nothing on the dispatch thread blocks: ``session.get`` with a callback returns at once.
+Threads: every stimulus (``submit``/``cancel``, and the Zenoh callbacks: liveliness, replies,
+get ends) is appended to one FIFO (``_pending``); the state is only touched under ``_lock``, by
+whoever drains that FIFO, in order. The thread that posts a stimulus drains it itself when the
+lock is free (``acquire(blocking=False)``: it never waits), else it wakes the dispatch thread,
+which drains, expires leases and pairs queued jobs with free slots. So an idle dispatcher handles
+a ``submit`` on the caller's thread (pairing included: ``session.get`` with a callback returns at
+once) and a reply on Zenoh's callback thread (decode, checks, ``JobDone``) — two thread
+hand-offs less per job (issue 6, docs/protocol.md) — while a Zenoh callback never pairs jobs
+itself (no ``session.get`` from inside Zenoh's network thread: the dispatch thread does that).
+The service reads the outcome on :attr:`Dispatcher.events` (a ``queue.Queue``) and never touches
+the dispatcher's state.
 
 Failure handling:
 
@@ -235,7 +241,8 @@ class _Worker:
     unresponsive: bool = False  # a lease expired on it: no dispatch until it replies again
 
 
-_STOP = ("stop",)
+#: the longest the dispatch thread sleeps without a stimulus (timers set by other threads' drains)
+_MAX_WAIT_S = 0.05
 
 
 class Dispatcher:
@@ -249,7 +256,8 @@ class Dispatcher:
         self.session = session
         self.config = config or DispatchConfig()
         self.events: queue.Queue[Event] = queue.Queue()
-        self._inbox: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._pending: deque[tuple[Any, ...]] = deque()  # stimuli in arrival order (see the module docstring)
+        self._wake = threading.Event()
         self._lock = threading.Lock()  # guards the state below for readers (workers(), ...)
         self._ids_lock = threading.Lock()
         self._active_ids: set[str] = set()
@@ -295,7 +303,7 @@ class Dispatcher:
                 self._liveliness_sub.undeclare()
             except Exception as e:  # session already closed
                 log.debug("liveliness undeclare: %s", e)
-        self._inbox.put(_STOP)
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
 
@@ -312,11 +320,11 @@ class Dispatcher:
             if job.job_id in self._active_ids:
                 raise FarmError(f"job {job.job_id!r} is already queued or running; job ids must be unique")
             self._active_ids.add(job.job_id)
-        self._inbox.put(("submit", job))
+        self._post(("submit", job), pair=True)
 
     def cancel(self, job_ids: Iterable[str]) -> None:
         """Forget these jobs: queued ones are dropped, a later reply of a running one is rejected."""
-        self._inbox.put(("cancel", tuple(job_ids)))
+        self._post(("cancel", tuple(job_ids)), pair=True)
 
     def free_slots(self) -> int:
         """Slots of live workers with no open get (including slots in hand-back backoff)."""
@@ -351,57 +359,78 @@ class Dispatcher:
         with self._lock:
             return DispatchStats(**self._stats)
 
-    # --- Zenoh callbacks: enqueue only ---------------------------------------------------------
+    # --- posting stimuli (any thread) ------------------------------------------------------------
+    def _post(self, item: tuple[Any, ...], pair: bool) -> None:
+        """Append ``item``; drain at once on this thread if nobody holds the state, else leave it
+        to the holder / the dispatch thread. ``pair``: may this thread send gets (not a Zenoh
+        callback thread)?"""
+        self._pending.append(item)
+        if not self._lock.acquire(blocking=False):
+            self._wake.set()  # the holder may have drained already: the dispatch thread will
+            return
+        try:
+            if self._closed:
+                return
+            self._drain()
+            if pair:
+                self._pump()
+            elif self._n_queued > 0 and self._free:
+                self._wake.set()  # jobs to pair: the dispatch thread sends them
+        except Exception:  # a bug must not break the caller (a Zenoh callback, the service)
+            log.exception("dispatcher: error handling %s", item[0])
+        finally:
+            self._lock.release()
+
+    def _drain(self) -> None:
+        """Handle every pending stimulus in order (caller holds ``_lock``)."""
+        pending = self._pending
+        while pending:
+            item = pending.popleft()
+            try:
+                self._handle(item)
+            except Exception:  # a bug must not stop the others
+                log.exception("dispatcher: error handling %s", item[0])
+
+    # --- Zenoh callbacks: post (handled at once when the dispatcher is idle) ----------------------
     def _on_liveliness(self, sample: Any) -> None:
         import zenoh
 
-        self._inbox.put(("live", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        self._post(("live", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT), pair=False)
 
     def _make_handler(self, worker_id: str, gen: int, slot: int, job_id: str, attempt: int) -> Any:
         import zenoh
 
-        inbox = self._inbox
+        post = self._post
 
         def on_reply(reply: Any) -> None:
             ok = reply.ok
             if ok is not None:
-                inbox.put(("reply", worker_id, gen, slot, job_id, attempt, True, ok.payload.to_bytes()))
+                post(("reply", worker_id, gen, slot, job_id, attempt, True, ok.payload.to_bytes()), False)
             else:
-                inbox.put(("reply", worker_id, gen, slot, job_id, attempt, False, reply.err.payload.to_bytes()))
+                post(("reply", worker_id, gen, slot, job_id, attempt, False, reply.err.payload.to_bytes()), False)
 
         def on_end() -> None:
-            inbox.put(("ended", worker_id, gen, slot, job_id, attempt))
+            post(("ended", worker_id, gen, slot, job_id, attempt), False)
 
-        # indirect=False: run on Zenoh's network thread instead of a hand-off thread; safe (and
-        # one thread hop cheaper) because these callbacks only enqueue.
+        # indirect=False: run on Zenoh's network thread instead of a hand-off thread; these
+        # callbacks post (and handle a stimulus in tens of microseconds when the state is free:
+        # never a get, never a wait).
         return zenoh.handlers.Callback(on_reply, on_end, indirect=False)
 
     # --- the dispatch thread ---------------------------------------------------------------------
     def _loop(self) -> None:
-        get = self._inbox.get
-        while True:
-            timeout = self._next_timer()
-            try:
-                item = get(timeout=timeout) if timeout is None or timeout > 0 else self._inbox.get_nowait()
-            except queue.Empty:
-                item = None
+        while not self._closed:
             with self._lock:
-                n = 0
-                while item is not None:
-                    if item is _STOP or self._closed:  # after close() nobody reads events
-                        return
-                    try:
-                        self._handle(item)
-                    except Exception:  # a bug must not kill the dispatch thread
-                        log.exception("dispatcher: error handling %s", item[0])
-                    n += 1
-                    if n >= 256:
-                        break
-                    try:
-                        item = self._inbox.get_nowait()
-                    except queue.Empty:
-                        item = None
+                timeout = self._next_timer()
+            # a post that found the state busy wakes us; so does close(). The cap makes a lease or
+            # backoff set by another thread's drain (after we computed timeout) late by <= 50 ms.
+            self._wake.wait(_MAX_WAIT_S if timeout is None else min(timeout, _MAX_WAIT_S))
+            self._wake.clear()
+            if self._closed:  # after close() nobody reads events
+                return
+            with self._lock:
                 try:
+                    self._drain()
                     self._timers()
                     self._pump()
                 except Exception:  # a bug must not kill the dispatch thread
@@ -734,5 +763,6 @@ class Dispatcher:
             )
         except Exception as e:  # session closed, ...: the attempt fails like a get with no reply
             log.error("get to %s slot %d failed: %s", w.worker_id, s.index, e)
-            self._inbox.put(("ended", w.worker_id, w.gen, s.index, spec.job_id, job.attempt))
+            self._pending.append(("ended", w.worker_id, w.gen, s.index, spec.job_id, job.attempt))
+            self._wake.set()
 

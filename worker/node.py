@@ -27,9 +27,9 @@ to ``max_attempts`` times (then poisoned: recorded as FAILED by the run).
 
 Shutdown (SIGTERM/SIGINT -> :meth:`WorkerNode.request_stop`): the parent tells every slot to
 stop; slots hand new jobs back, let a running one finish for ``drain_s`` seconds, then hand it
-back (a second signal hands back at once); once every slot has drained, the parent ends them,
-undeclares its token and fallback queryable and closes its session in ``finally`` (a process
-only exits after its Zenoh session is closed).
+back (a second signal hands back at once); once every slot has drained, the parent undeclares
+its token (the coordinator stops sending), ends the slots, undeclares its fallback queryable and
+closes its session in ``finally`` (a process only exits after its Zenoh session is closed).
 """
 
 from __future__ import annotations
@@ -202,6 +202,7 @@ class _Slot:
         self.q: queue.SimpleQueue[tuple[Any, Job] | None] = queue.SimpleQueue()
         self.exit_now = threading.Event()
         self.session: Any = None
+        self.qbl: Any = None
         self.cache: AssetCache | None = None
 
     def send(self, msg: bytes) -> None:
@@ -251,7 +252,7 @@ class _Slot:
         spec = self.spec
         self.session = open_session_entries(spec.zenoh_entries, "client", spec.endpoints)
         self.cache = AssetCache(spec.cache_dir, zenoh_fetcher(self.session, spec.asset_timeout_s))
-        qbl = self.session.declare_queryable(
+        qbl = self.qbl = self.session.declare_queryable(
             self.key, zenoh.handlers.Callback(self.on_query, indirect=False), complete=True
         )
         threading.Thread(target=self._control, name="bofarm-slot-control", daemon=True).start()
@@ -359,6 +360,12 @@ class _Slot:
     def _reply_and_end(self, cur: _Running, res: JobResult, drained: bool = False) -> None:
         """Reply for an evaluation that is still running, then end this process (the only way to
         stop an evaluator); the parent restarts the slot unless the worker is stopping."""
+        if not drained:
+            # undeclared before the reply (same session: the router sees it first), so the next
+            # job, sent as soon as this reply ends the get, meets the parent's fallback queryable
+            # (a hand-back) and not this closing session (no reply at all: a failed attempt)
+            with contextlib.suppress(Exception):
+                self.qbl.undeclare()
         with contextlib.suppress(Exception):
             cur.query.reply(cur.query.key_expr, res.encode())
             cur.query.drop()
@@ -399,9 +406,15 @@ def slot_main(conn: multiprocessing.connection.Connection, spec: SlotSpec, busy_
         root.addHandler(handler)
     root.setLevel(spec.log_level)
     try:
-        slot = _Slot(spec, conn, busy_until)
+        slot = _Slot(spec, conn, busy_until)  # loads the evaluator while the parent says hello
     except Exception as e:
         conn.send_bytes(f"error: {e}".encode())
+        return
+    try:
+        go = conn.recv_bytes()  # the parent passed the version hello
+    except (EOFError, OSError):
+        return
+    if go != b"go":
         return
     try:
         slot.serve()
@@ -423,7 +436,9 @@ class _SlotProcess:
         self.restarts = -1
         self.drained = False
 
-    def start(self) -> None:
+    def start(self, go: bool = True) -> None:
+        """Spawn the slot process; ``go=False``: it loads its evaluator and waits for :meth:`go`
+        before it opens its session (the parent's version hello comes first)."""
         parent, child = _SPAWN.Pipe(duplex=True)
         self.busy_until.value = 0.0
         self.drained = False
@@ -434,6 +449,11 @@ class _SlotProcess:
         child.close()
         self.proc, self.conn = proc, parent
         self.restarts += 1
+        if go:
+            self.go()
+
+    def go(self) -> None:
+        self.send(b"go")
 
     def wait_ready(self, timeout_s: float = 120.0) -> None:
         """Block until the slot process has its session and queryable (it sends ``ready``)."""
@@ -495,6 +515,7 @@ class WorkerNode:
         self.slots: list[_SlotProcess] = []
         self.cache_dir = config.cache_dir or default_cache_dir()
         self.handed_back = 0  # jobs the parent's fallback queryable handed back
+        self._token: Any = None
 
     def request_stop(self) -> None:
         """Begin a clean shutdown; called again, hand running jobs back at once."""
@@ -605,8 +626,13 @@ class WorkerNode:
 
         cfg = self.config
         session = None
-        token = queryable = None
+        queryable = None
         try:
+            # slot processes start (spawn: safe with or without a Zenoh session) and load their
+            # evaluator meanwhile; they open their sessions only after the hello (go)
+            self.slots = [_SlotProcess(self._slot_spec(i)) for i in range(cfg.slots)]
+            for s in self.slots:
+                s.start(go=False)
             session = open_session(cfg.transport)
             self._check_version(session)
             # not complete: reached only for a key no slot queryable (complete) matches
@@ -614,12 +640,11 @@ class WorkerNode:
                 keys.worker_slot_jobs(self.worker_id), zenoh.handlers.Callback(self._on_query, indirect=False),
                 complete=False,
             )
-            self.slots = [_SlotProcess(self._slot_spec(i)) for i in range(cfg.slots)]
             for s in self.slots:
-                s.start()  # spawn: safe with a Zenoh session open
+                s.go()
             for s in self.slots:
                 s.wait_ready()
-            token = session.liveliness().declare_token(keys.worker_liveliness(self.worker_id, cfg.slots))
+            self._token = session.liveliness().declare_token(keys.worker_liveliness(self.worker_id, cfg.slots))
             log.info("worker %s ready: %d slots, evaluator %s", self.worker_id, cfg.slots, cfg.evaluator)
             self.ready.set()
             while not self._stop.is_set() and not (stop is not None and stop.is_set()):
@@ -632,7 +657,7 @@ class WorkerNode:
         finally:
             for s in self.slots:
                 s.kill()
-            for ent in (token, queryable):
+            for ent in (self._token, queryable):
                 if ent is not None:
                     with contextlib.suppress(Exception):
                         ent.undeclare()
@@ -653,6 +678,13 @@ class WorkerNode:
                 log.error("slots did not hand back their jobs at the drain deadline: killing them")
                 break
             time.sleep(0.02)  # (self._stop is set by now: waiting on it would spin)
+        # the coordinator stops sending before the slot sessions close (a get racing a closing
+        # session would end with no reply: a failed attempt instead of a hand-back)
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+            time.sleep(0.1)
         for s in self.slots:
             s.send(b"exit")
         for s in self.slots:
