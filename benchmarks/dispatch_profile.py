@@ -311,8 +311,9 @@ def main() -> None:
         time.sleep(1.0)
         n = args.warmup + args.jobs
         for i in range(n):
+            job = spec(i, "prof")  # built before the first stamp
             tr("c.submit")
-            d.submit(spec(i, "prof"))
+            d.submit(job)
             while True:
                 ev = d.events.get(timeout=30)
                 if isinstance(ev, JobDone):
