@@ -258,6 +258,8 @@ class Dispatcher:
         self.events: queue.Queue[Event] = queue.Queue()
         self._pending: deque[tuple[Any, ...]] = deque()  # stimuli in arrival order (see the module docstring)
         self._wake = threading.Event()
+        self._outbox: list[Event] = []  # events produced by the current holder of _lock
+        self._emit_lock = threading.Lock()
         self._lock = threading.Lock()  # guards the state below for readers (workers(), ...)
         self._ids_lock = threading.Lock()
         self._active_ids: set[str] = set()
@@ -379,7 +381,27 @@ class Dispatcher:
         except Exception:  # a bug must not break the caller (a Zenoh callback, the service)
             log.exception("dispatcher: error handling %s", item[0])
         finally:
+            self._release_and_flush()
+
+    def _release_and_flush(self) -> None:
+        """Release the state, then put the events it produced on :attr:`events`, in order.
+
+        Outside the state lock, so that a consumer woken by an event finds the dispatcher free
+        (its next ``submit`` is handled on its own thread); under ``_emit_lock``, taken before the
+        state is released, so that events of successive holders never overtake each other."""
+        out = self._outbox
+        if not out:
             self._lock.release()
+            return
+        self._outbox = []
+        self._emit_lock.acquire()
+        self._lock.release()
+        try:
+            put = self.events.put
+            for ev in out:
+                put(ev)
+        finally:
+            self._emit_lock.release()
 
     def _drain(self) -> None:
         """Handle every pending stimulus in order (caller holds ``_lock``)."""
@@ -428,13 +450,15 @@ class Dispatcher:
             self._wake.clear()
             if self._closed:  # after close() nobody reads events
                 return
-            with self._lock:
-                try:
-                    self._drain()
-                    self._timers()
-                    self._pump()
-                except Exception:  # a bug must not kill the dispatch thread
-                    log.exception("dispatcher: error in timers/pump")
+            self._lock.acquire()
+            try:
+                self._drain()
+                self._timers()
+                self._pump()
+            except Exception:  # a bug must not kill the dispatch thread
+                log.exception("dispatcher: error in timers/pump")
+            finally:
+                self._release_and_flush()
 
     def _next_timer(self) -> float | None:
         deadlines = []
@@ -462,7 +486,7 @@ class Dispatcher:
             log.error("dispatcher: unknown inbox item %r", op)
 
     def _emit(self, ev: Event) -> None:
-        self.events.put(ev)
+        self._outbox.append(ev)  # put on self.events once the state is released
 
     # submit / cancel
     def _on_submit(self, spec: JobSpec) -> None:
