@@ -5,7 +5,9 @@
 Each case compares the full outcome (per-attempt statuses, reasons, simulated times), a hash of
 every height map the pipeline saw, the chosen grasp of every attempt and the final heap poses as
 exact floats. A difference means scores moved: bump ``SIM_VERSION`` (and re-record) only if that
-is intended.
+is intended. The fixture was recorded on this project's machine (x86-64, numpy's OpenBLAS with
+its SkylakeX kernels, the pinned PyBullet wheel): BLAS and Bullet floats may differ on another
+CPU, where the fixture must first be re-recorded from the reference commit.
 """
 
 from __future__ import annotations
