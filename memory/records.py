@@ -84,6 +84,8 @@ class RunRecord(BaseModel):
     #: the meta-learning set-up (similar objects and distances, bounds and their provenance,
     #: seed points); ``coordinator.meta.conditions.MetaSetup.to_json()``, None for plain runs
     setup: dict[str, Any] | None = None
+    #: why the run ended as it did (an aborted run's reason); None while it runs or when done
+    status_reason: str | None = None
     bo_state: dict[str, Any] | None = None
     created_at: datetime = Field(default_factory=utcnow)
     updated_at: datetime = Field(default_factory=utcnow)

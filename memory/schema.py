@@ -193,10 +193,16 @@ _V3 = (
     "ALTER TABLE runs ADD COLUMN setup JSON",
 )
 
+_V4 = (
+    # why a run ended the way it did (an aborted run's reason: set-up failed, poisoned job, ...)
+    "ALTER TABLE runs ADD COLUMN status_reason VARCHAR",
+)
+
 MIGRATIONS: tuple[Migration, ...] = (
     Migration(1, "initial layout: campaigns, runs, episodic", _V1),
     Migration(2, "attempt outcomes, sim settings, semantic + procedural memory, views", _V2),
     Migration(3, "runs.setup: the meta-learning set-up of a run (similar objects, bounds, seed points)", _V3),
+    Migration(4, "runs.status_reason: why a run was aborted", _V4),
 )
 
 CURRENT_VERSION: int = MIGRATIONS[-1].version

@@ -335,30 +335,34 @@ class MemoryStore:
             self._conn.execute(
                 """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
                                      similar_object, similar_distance, setup, bo_state, created_at,
-                                     updated_at)
-                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
+                                     updated_at, status_reason)
+                   VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
                    ON CONFLICT (run_id) DO UPDATE SET campaign_id = excluded.campaign_id,
                      object_name = excluded.object_name, condition = excluded.condition,
                      seed = excluded.seed, status = excluded.status, bounds = excluded.bounds,
                      similar_object = excluded.similar_object,
                      similar_distance = excluded.similar_distance, setup = excluded.setup,
-                     bo_state = excluded.bo_state, updated_at = excluded.updated_at""",
+                     bo_state = excluded.bo_state, updated_at = excluded.updated_at,
+                     status_reason = excluded.status_reason""",
                 [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
                  _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
-                 _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at],
+                 _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at, rec.status_reason],
             )
 
-    def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None) -> None:
-        """Change a run's status (and, if given, its BO state snapshot) in one transaction."""
+    def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None,
+                       reason: str | None = None) -> None:
+        """Change a run's status, its ``status_reason`` (``reason``; None clears it) and, if
+        given, its BO state snapshot, in one transaction."""
         with self._tx(f"updating run {run_id!r}"):
             if run_state is None:
                 n = self._conn.execute(
-                    "UPDATE runs SET status = ?, updated_at = ? WHERE run_id = ? RETURNING 1",
-                    [status, utcnow(), run_id]).fetchall()
+                    "UPDATE runs SET status = ?, status_reason = ?, updated_at = ? WHERE run_id = ? RETURNING 1",
+                    [status, reason, utcnow(), run_id]).fetchall()
             else:
                 n = self._conn.execute(
-                    "UPDATE runs SET status = ?, bo_state = ?, updated_at = ? WHERE run_id = ? RETURNING 1",
-                    [status, _json(run_state), utcnow(), run_id]).fetchall()
+                    "UPDATE runs SET status = ?, status_reason = ?, bo_state = ?, updated_at = ? "
+                    "WHERE run_id = ? RETURNING 1",
+                    [status, reason, _json(run_state), utcnow(), run_id]).fetchall()
             if not n:
                 raise MemoryStoreError(f"unknown run {run_id!r}; store it with put_run first")
 
@@ -386,6 +390,7 @@ class MemoryStore:
             bounds=_bounds_load(r["bounds"]), similar_object=r["similar_object"],
             similar_distance=r["similar_distance"],
             setup=json.loads(r["setup"]) if r.get("setup") else None,
+            status_reason=r.get("status_reason"),
             bo_state=json.loads(r["bo_state"]) if r["bo_state"] else None,
             created_at=r["created_at"] or r["updated_at"], updated_at=r["updated_at"],
         )

@@ -165,10 +165,11 @@ class Recorder:
                 snapshot = m.bo.to_state()
             except Exception:  # noqa: BLE001 - an engine that failed may not snapshot
                 snapshot = None
+        reason = cmd.reason if cmd.state is not RunState.DONE else None
         if self.store.get_run(m.run_id) is not None:
-            self.store.set_run_status(m.run_id, status, snapshot)
+            self.store.set_run_status(m.run_id, status, snapshot, reason=reason)
         else:
-            self.store.put_run(_run_record(m, status))
+            self.store.put_run(_run_record(m, status, status_reason=reason))
 
 
 @dataclass(frozen=True)

@@ -363,7 +363,8 @@ def test_consensus_with_too_few_iterations_per_run_aborts_the_run_with_the_reaso
         assert runs["bounds"].status == "done"
         bad = runs["consensus"]
         assert bad.status == "aborted"
-        msg = c.machines[bad.run_id].message or ""  # also in `farm status` and the log
+        msg = bad.status_reason or ""  # stored with the run (also in `farm status` and the log)
+        assert msg == c.machines[bad.run_id].message
         assert "elbow_small" in msg and "too short" in msg and "condition `bounds`" in msg
         assert c.store.evaluations(run_id=bad.run_id) == []
     finally:

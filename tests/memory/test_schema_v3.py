@@ -22,7 +22,7 @@ def test_v2_file_migrates_to_v3_and_setup_round_trips(tmp_path: Path) -> None:
                 "VALUES ('old/r000', 'ball', 'none', 1, 'done', now()::TIMESTAMP, now()::TIMESTAMP)")
     con.close()
     with MemoryStore.open(path) as m:
-        assert m.schema_version == 3
+        assert m.schema_version >= 3  # then migrated on to the current version
         assert m.get_run("old/r000").setup is None and m.get_run("old/r000").status == "done"
         setup = {"condition": "bounds", "source": "ball", "distance": 0.5, "bounds_id": 2, "seed_points": [{"p1": 1.5}]}
         m.put_run(RunRecord(run_id="new/r000", object_name="cone", condition="bounds", seed=2, setup=setup))
