@@ -20,6 +20,12 @@ Beyond the paper, selectable:
 - **bounding box** (:func:`bounding_box`, Perrone et al. 2019): the smallest box containing the
   best points of the k most similar objects, with a slack variant (inner quantiles, margin).
 
+- **run consensus** (:func:`consensus_bounds`, :func:`reduce_bounds_per_run_for_object`): reduce
+  each source run alone and keep the per-parameter hull of the per-run boxes, so a parameter is
+  cut only as far as *every* run of the source supports it; when the runs converged to different
+  places the box widens (docs/reproduce.md measured that two runs of a source usually disagree
+  and that the pooled box then excludes the target's good points).
+
 Pure numpy/scipy; the ``*_for_object`` helpers read the inputs from a ``memory.MemoryStore``.
 """
 
@@ -34,7 +40,7 @@ from numpy.typing import ArrayLike
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import stats
 
-from coordinator.meta.dvdm import dudewicz_van_der_meulen, dvdm_pvalue
+from coordinator.meta.dvdm import dudewicz_van_der_meulen, dvdm_pvalue, dvdm_subset_pvalue
 from shared import __version__
 from shared.errors import InsufficientDataError, MetaLearningError
 from shared.space import DEFAULT_SPACE, SearchSpace
@@ -48,10 +54,14 @@ __all__ = [
     "BoundingBox",
     "BoundsReduction",
     "ParamReduction",
+    "RunConsensus",
+    "consensus_bounds",
+    "reduce_bounds_per_run_for_object",
     "bounding_box",
     "bounding_box_for_objects",
     "dudewicz_van_der_meulen",
     "dvdm_pvalue",
+    "dvdm_subset_pvalue",
     "min_iterations",
     "reduce_bounds",
     "reduce_bounds_for_object",
@@ -61,6 +71,9 @@ __all__ = [
 CODE_VERSION = f"bofarm-{__version__}/bounds-1"
 
 Decision = Literal["uniform-kept", "raise-lower", "lower-upper", "both", "degenerate-kept"]
+
+#: what the DvdM statistic of the best points is compared with (``reduce_bounds(uniformity_reference=)``)
+UniformityReference = Literal["uniform", "sample"]
 
 
 class BoundExtension(BaseModel):
@@ -192,6 +205,7 @@ def reduce_bounds(
     nrepl: int = 2000,
     min_best: int = 4,
     extension: BoundExtension | None = None,
+    uniformity_reference: UniformityReference = "uniform",
     source_object: str | None = None,
     source_runs: Sequence[str] = (),
 ) -> BoundsReduction:
@@ -203,6 +217,15 @@ def reduce_bounds(
     into (the bounds the source runs used). ``rng`` seeds the DvdM Monte Carlo (one generator for
     all parameters, used in ``space.names`` order). Raises :class:`InsufficientDataError` when
     ``floor(keep_fraction N) < min_best`` (the message says how many iterations are needed).
+
+    ``uniformity_reference``: ``"uniform"`` (the paper, default): a parameter is non-uniform when
+    its best points' DvdM statistic is unusual for n iid U(0, 1) values; ``"sample"`` (beyond
+    the paper): when it is unusual for n points drawn at random from *all N iterations*
+    (:func:`~coordinator.meta.dvdm.dvdm_subset_pvalue`), so that where the optimiser happened to
+    sample (BO infill clusters round each run's incumbent) is not mistaken for where the good
+    points are: only the selection by score counts. docs/reproduce.md measured that with the
+    paper's reference and N = 60 from 2 runs the reducer still cuts 3-7 of 9 parameters when the
+    scores are shuffled at random.
     """
     x = np.asarray(u, dtype=float)
     y = np.asarray(scores, dtype=float)
@@ -221,6 +244,9 @@ def reduce_bounds(
         raise MetaLearningError(f"need 0 <= q_low < q_high <= 100, got {q_low}, {q_high}")
     if min_best < 2:
         raise MetaLearningError("min_best must be at least 2 (the DvdM test needs 2 values)")
+    if uniformity_reference not in ("uniform", "sample"):
+        raise MetaLearningError(
+            f"uniformity_reference must be 'uniform' (the paper) or 'sample', got {uniformity_reference!r}")
     if extension is not None and not extension.hard_limits.contains_space(space):
         raise MetaLearningError("the extension's hard limits must contain the source space (same names)")
     n_total = x.shape[0]
@@ -239,7 +265,10 @@ def reduce_bounds(
     new_bounds: dict[str, tuple[float, float]] = {}
     for j, p in enumerate(space.parameters):
         xj = best[:, j]
-        h, p_dm = dvdm_pvalue(xj, nrepl, rng=gen)
+        if uniformity_reference == "uniform":
+            h, p_dm = dvdm_pvalue(xj, nrepl, rng=gen)
+        else:
+            h, p_dm = dvdm_subset_pvalue(xj, x[:, j], nrepl, rng=gen)
         uniform = not p_dm < alpha_dvdm
         ql, qh = (float(v) for v in np.percentile(xj, [q_low, q_high]))
         med = float(np.median(xj))
@@ -282,6 +311,7 @@ def reduce_bounds(
     thresholds = {"keep_fraction": keep_fraction, "alpha_dvdm": alpha_dvdm,
                   "alpha_wilcoxon": alpha_wilcoxon, "q_low": q_low, "q_high": q_high,
                   "nrepl": int(nrepl), "min_best": min_best, "percentile_method": "linear (R type 7)",
+                  "uniformity_reference": uniformity_reference,
                   "extension": extension.model_dump(mode="json") if extension else None}
     return BoundsReduction(
         space=SearchSpace.from_bounds(new_bounds), source_space=space, params=tuple(out),
@@ -339,6 +369,92 @@ def reduce_bounds_for_object(
     source_runs = sorted({it.run_id for it in its})
     return reduce_bounds(u, scores, space, rng=rng, source_object=object_name,
                          source_runs=source_runs, **kwargs)
+
+
+class RunConsensus(BaseModel):
+    """Result of :func:`consensus_bounds`: the hull of per-run reductions of one source."""
+
+    model_config = ConfigDict(frozen=True)
+
+    space: SearchSpace
+    source_space: SearchSpace
+    per_run: tuple[BoundsReduction, ...]
+    source_object: str | None = None
+    code_version: str = CODE_VERSION
+
+    @property
+    def source_runs(self) -> tuple[str, ...]:
+        return tuple(r for red in self.per_run for r in red.source_runs)
+
+    @property
+    def changed(self) -> list[str]:
+        return [n for n in self.space.names if self.space[n] != self.source_space[n]]
+
+    def provenance(self) -> dict[str, Any]:
+        return {"source_object": self.source_object, "method": "consensus", "combine": "hull of per-run boxes",
+                "code_version": self.code_version,
+                "per_run": [{"runs": list(r.source_runs), "bounds": {k: list(v) for k, v in r.space.bounds().items()},
+                             "provenance": r.provenance()} for r in self.per_run]}
+
+    def to_record(self, object_name: str | None = None) -> ReducedBoundsRecord:
+        """The procedural-memory record (method ``"consensus"``)."""
+        from memory import ReducedBoundsRecord
+
+        name = object_name or self.source_object
+        if not name:
+            raise MetaLearningError("give the object name the reduced bounds belong to")
+        return ReducedBoundsRecord(
+            object_name=name, method="consensus", bounds=self.space.bounds(),
+            source_bounds=self.source_space.bounds(), source_runs=list(self.source_runs),
+            n_total=sum(r.n_total for r in self.per_run), n_best=sum(r.n_best for r in self.per_run),
+            provenance=self.provenance(), code_version=self.code_version)
+
+
+def consensus_bounds(per_run: Sequence[BoundsReduction]) -> RunConsensus:
+    """The per-parameter hull (smallest interval containing each run's interval) of the reduced
+    boxes of several runs of one source, all reduced in the same source space. One run gives its
+    own box back. Raises :class:`MetaLearningError` when given none or different source spaces."""
+    if not per_run:
+        raise MetaLearningError("consensus_bounds needs at least one per-run reduction")
+    src = per_run[0].source_space
+    if any(r.source_space != src for r in per_run):
+        raise MetaLearningError("the per-run reductions must share one source space (the bounds the runs used)")
+    hull = {n: (min(r.space[n].lo for r in per_run), max(r.space[n].hi for r in per_run)) for n in src.names}
+    return RunConsensus(space=SearchSpace.from_bounds(hull), source_space=src, per_run=tuple(per_run),
+                        source_object=per_run[0].source_object)
+
+
+def reduce_bounds_per_run_for_object(
+    store: MemoryStore,
+    object_name: str,
+    *,
+    rng: np.random.Generator | int,
+    runs: Sequence[str] | None = None,
+    condition: str | None = None,
+    **kwargs: Any,
+) -> RunConsensus:
+    """:func:`reduce_bounds_for_object` on each of the object's runs alone (sorted by run id, one
+    generator seeded by ``rng`` used in that order), combined by :func:`consensus_bounds`.
+
+    Each run needs ``floor(keep_fraction N_run) >= min_best`` (e.g. 12 search iterations), else
+    :class:`InsufficientDataError` names the run."""
+    if condition is not None:
+        of_condition = [r.run_id for r in store.list_runs(object_name=object_name) if r.condition == condition]
+        runs = [r for r in of_condition if runs is None or r in runs]
+    ids = sorted({it.run_id for it in store.search_iterations(object_name, runs=runs)})
+    if not ids:
+        raise InsufficientDataError(f"object {object_name!r} has no scored search iterations in the memory")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    per_run = []
+    for r in ids:
+        try:
+            per_run.append(reduce_bounds_for_object(store, object_name, rng=gen, runs=[r], **kwargs))
+        except InsufficientDataError as e:
+            raise InsufficientDataError(
+                f"run consensus reduces each run of {object_name!r} alone, and run {r} is too short: {e} "
+                "Give the source's runs a larger budget, or use the pooled reduction (condition `bounds`)."
+            ) from e
+    return consensus_bounds(per_run)
 
 
 class BoundingBox(BaseModel):

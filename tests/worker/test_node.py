@@ -5,6 +5,7 @@ handing back its job). Real `farm worker` processes on loopback Zenoh."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 from collections.abc import Iterator
@@ -81,17 +82,25 @@ def test_time_limit_kills_slot_and_replies_timeout_then_slot_recovers(farm: Farm
     assert second.outcome.status is EvalStatus.OK and second.outcome.score == 42.0
     assert time.monotonic() - t0 < 15
     assert not of(farm.seen, JobFailed)  # a timeout is data, not a failed attempt
+    # the slot restarted (its watchdog ended the process): the second job was served afterwards
 
 
-def test_crashing_slot_is_a_failed_outcome_and_is_restarted(farm: Farm) -> None:
+def test_crashing_slot_fails_the_attempt_and_is_restarted(farm: Farm) -> None:
+    """A slot process that dies mid-evaluation cannot reply (it owns the job's query): the get
+    ends without a reply -> failed attempt, redone; a job that crashes every time is poisoned
+    after max_attempts. The slot is restarted and serves the next job."""
     farm.start_worker("w0", 1, PLUG + "plugin_crash")
     farm.wait_joined("w0")
     farm.dispatcher.submit(sleep_job(0, sleep_s=1.0, time_limit_s=5.0))  # p1 > 0: os._exit(7)
     farm.dispatcher.submit(sleep_job(1, sleep_s=0.0, time_limit_s=5.0))
-    farm.events_until(n_done(2), timeout=30)
-    first, second = of(farm.seen, JobDone)
-    assert first.outcome.status is EvalStatus.FAILED and "exit code 7" in (first.outcome.failure_reason or "")
-    assert second.outcome.status is EvalStatus.OK
+    farm.events_until(lambda evs: bool(of(evs, JobDone)) and any(isinstance(e, JobFailed) and e.poisoned for e in evs), timeout=60)
+    failed = [e for e in of(farm.seen, JobFailed) if e.job_id == "r/0"]
+    assert [e.poisoned for e in failed] == [False, False, True]
+    assert all("no reply" in e.reason for e in failed)
+    done = of(farm.seen, JobDone)
+    assert [e.job_id for e in done] == ["r/1"] and done[0].outcome.status is EvalStatus.OK
+    log = (farm.tmp / "w0.log").read_text()
+    assert "exit code 7" in log  # the parent says why it restarted the slot
 
 
 def test_sigterm_finishes_the_running_job_and_exits_cleanly(farm: Farm) -> None:
@@ -185,3 +194,47 @@ def test_farm_worker_cli_errors_are_one_line_and_exit_2() -> None:
         cwd=root, capture_output=True, text=True, timeout=60,
     )
     assert down.returncode == 2 and "coordinator is running" in down.stderr.replace("\n", " ")
+
+
+def _slot_pids(worker_pid: int) -> list[int]:
+    """The slot processes of a worker (its spawn children; not multiprocessing's resource tracker)."""
+    out: list[int] = []
+    for t in os.listdir(f"/proc/{worker_pid}/task"):
+        for x in open(f"/proc/{worker_pid}/task/{t}/children").read().split():
+            if b"spawn_main" in open(f"/proc/{x}/cmdline", "rb").read():
+                out.append(int(x))
+    return out
+
+
+def test_killed_idle_slot_is_restarted_and_its_job_handed_back_meanwhile(farm: Farm) -> None:
+    """Each slot process answers its own jobs; while one is down (killed here) the parent's
+    fallback queryable hands its jobs back (no failed attempt) and the slot comes back."""
+    p = farm.start_worker("w0", 1)
+    farm.wait_joined("w0")
+    farm.dispatcher.submit(make_job(0))
+    farm.events_until(n_done(1), timeout=15)
+    (slot_pid,) = _slot_pids(p.pid)
+    os.kill(slot_pid, signal.SIGKILL)
+    time.sleep(0.3)  # the router has seen the slot's session close; the restart takes longer
+    farm.dispatcher.submit(make_job(1))
+    farm.events_until(n_done(2), timeout=30)
+    assert not of(farm.seen, JobFailed)
+    assert farm.dispatcher.stats().handed_back >= 1
+    assert of(farm.seen, JobDone)[1].worker_id == "w0"
+    assert _slot_pids(p.pid) != [slot_pid]
+    farm.wait_for(lambda: "exit code -9" in (farm.tmp / "w0.log").read_text(), 5, "the parent logging the exit code")
+
+
+def test_parent_kills_a_slot_whose_watchdog_cannot_run(farm: Farm) -> None:
+    """An evaluator holding the GIL starves the slot's watchdog: the parent's backstop kills
+    the slot 2 s past the time limit; the attempt fails (no reply) and the slot is restarted."""
+    p = farm.start_worker("w0", 1, PLUG + "plugin_gil_hog", "--drain-s", "0.5")
+    farm.wait_joined("w0")
+    t0 = time.monotonic()
+    farm.dispatcher.submit(sleep_job(0, sleep_s=0.0, time_limit_s=0.3))
+    farm.events_until(lambda evs: bool(of(evs, JobFailed)), timeout=20)
+    failed = of(farm.seen, JobFailed)[0]
+    assert "no reply" in failed.reason and not failed.poisoned
+    assert 2.0 <= time.monotonic() - t0 < 10
+    farm.wait_for(lambda: "past its job's time limit: killing it" in (farm.tmp / "w0.log").read_text(), 5, "backstop log")
+    assert p.poll() is None  # the worker itself carries on

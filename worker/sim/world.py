@@ -88,6 +88,60 @@ class StepClock:
             raise TimeLimitReached()
 
 
+#: PyBullet functions called thousands of times per evaluation (every step or every object)
+_HOT_CALLS = (
+    "stepSimulation", "getBasePositionAndOrientation", "getBaseVelocity", "changeConstraint",
+    "getContactPoints", "changeDynamics", "resetBasePositionAndOrientation", "resetBaseVelocity",
+    "setCollisionFilterPair", "getJointState", "resetJointState", "setJointMotorControl2",
+)
+
+
+def _bind_hot_calls(client) -> None:
+    """Bind ``client``'s hot PyBullet functions to its physics client id once.
+
+    ``BulletClient.__getattr__`` builds a new ``functools.partial(f, physicsClientId=id)`` on
+    every attribute access (~2 us, thousands of times per evaluation); storing the same partial
+    on the instance makes later look-ups plain attribute reads. The calls are unchanged.
+    """
+    import functools
+
+    import pybullet
+
+    for name in _HOT_CALLS:
+        client.__dict__[name] = functools.partial(getattr(pybullet, name), physicsClientId=client._client)
+
+
+#: the depth rasteriser's copy of a visual mesh, per file (path, size, mtime): computed once
+#: per process instead of once per evaluation (a few entries: one per object evaluated)
+_RASTER_MESHES: dict[tuple, tuple[np.ndarray, float]] = {}
+
+
+def _raster_mesh(visual_file) -> tuple[np.ndarray, float]:
+    """``(verts, radius)``: the visual mesh as unindexed triangles ``(3T, 3)`` in mm (body frame,
+    read-only, long edges split for the rasteriser) and its radius (mm) around the origin (COM)."""
+    import os
+
+    st = os.stat(visual_file)
+    key = (str(visual_file), st.st_size, st.st_mtime_ns)
+    hit = _RASTER_MESHES.get(key)
+    if hit is None:
+        import trimesh
+
+        from worker.sim.raster import split_long_edges
+
+        vm = trimesh.load(visual_file, force="mesh", process=False)
+        tris = np.asarray(vm.vertices, float)[np.asarray(vm.faces, np.int64)] * 1000.0  # (T, 3, 3) mm
+        tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
+        tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
+        verts = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
+        verts.flags.writeable = False
+        radius = float(np.linalg.norm(verts, axis=1).max())  # the origin is the COM
+        if len(_RASTER_MESHES) >= 32:
+            _RASTER_MESHES.clear()
+        hit = _RASTER_MESHES[key] = (verts, radius)
+    return hit
+
+
 @dataclass
 class GraspResult:
     """What happened to one executed grasp (see :meth:`BinWorld.execute_grasp`)."""
@@ -136,6 +190,7 @@ class BinWorld:
             from pybullet_utils import bullet_client
 
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        _bind_hot_calls(client)
         w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline))
         c = client
         c.resetSimulation()
@@ -154,16 +209,7 @@ class BinWorld:
             fileNames=[str(f) for f in assets.hull_files],
         )
         w._vis = c.createVisualShape(pybullet.GEOM_MESH, fileName=str(assets.visual_file), rgbaColor=[0.8, 0.5, 0.2, 1])
-        import trimesh
-
-        from worker.sim.raster import split_long_edges
-
-        vm = trimesh.load(assets.visual_file, force="mesh", process=False)
-        tris = np.asarray(vm.vertices, float)[np.asarray(vm.faces, np.int64)] * 1000.0  # (T, 3, 3) mm
-        tris = tris[np.asarray(vm.face_normals)[:, 2] > -0.999]  # faces pointing straight down never show
-        tris = split_long_edges(tris, RASTER_MAX_EDGE_MM)
-        w._mesh_v = np.ascontiguousarray(tris.reshape(-1, 3))  # (3T, 3): unindexed triangles, mm
-        w._mesh_radius_mm = float(np.linalg.norm(w._mesh_v, axis=1).max())  # the origin is the COM
+        w._mesh_v, w._mesh_radius_mm = _raster_mesh(assets.visual_file)
         if w._col < 0 or w._vis < 0:
             from shared.errors import MeshError
 
@@ -430,7 +476,7 @@ class BinWorld:
         picture from the perspective camera (for people, not for the pipeline). Noise:
         Gaussian ``DEPTH_NOISE_MM`` sd from the world's RNG.
         """
-        from worker.sim.raster import quat_to_matrix, rasterize_box
+        from worker.sim.raster import posed_vertices, rasterize_box
 
         c = self.client
         geo = self.geometry
@@ -444,9 +490,7 @@ class BinWorld:
             pose = c.getBasePositionAndOrientation(b)
             hit = self._raster_cache.get(b)
             if hit is None or not self._pose_close(hit[0], pose):
-                pos = np.array([pose[0]], float) * 1000.0  # (1, 3)
-                rot = quat_to_matrix(np.array([pose[1]], float))  # (1, 3, 3)
-                verts = np.matmul(self._mesh_v[None, :, :], rot.transpose(0, 2, 1)) + pos[:, None, :]
+                verts = posed_vertices(self._mesh_v, pose[0], pose[1])  # (3T, 3) mm
                 tris = verts.reshape(-1, 3, 3)  # the mesh is stored as unindexed triangles
                 hit = (pose, rasterize_box(tris, hw, geo.x0_mm, geo.y0_mm, geo.px_mm))
                 self._raster_cache[b] = hit
@@ -499,10 +543,11 @@ class BinWorld:
     def _move(self, start, end, orn, duration: float, guard: bool = False) -> bool:
         """Move the gripper base along a straight line under physics; True if the guard tripped."""
         n = max(1, int(round(duration / self.settings.dt)))
-        s, e = np.asarray(start, float), np.asarray(end, float)
+        s, e = [float(x) for x in start], [float(x) for x in end]
         for k in range(1, n + 1):
-            p = s + (e - s) * (k / n)
-            self.client.changeConstraint(self.grip_cid, [float(x) for x in p], orn, maxForce=400)
+            f = k / n
+            p = [a + (b - a) * f for a, b in zip(s, e)]  # elementwise as s + (e - s) * f in numpy
+            self.client.changeConstraint(self.grip_cid, p, orn, maxForce=400)
             self.step()
             if guard and self._contact_force() > GUARD_FORCE:
                 return True
@@ -600,13 +645,13 @@ class BinWorld:
         # transport acceleration test: bang-bang along +x towards the deposit box
         half = TRANSPORT_TIME / 2
         n = int(round(half / self.settings.dt))
-        p0 = np.asarray(lifted, float)
+        p0 = [float(x) for x in lifted]
         for k in range(1, 2 * n + 1):
             t = k * self.settings.dt
             d = 0.5 * TRANSPORT_ACCEL * t * t if t <= half else (
                 TRANSPORT_ACCEL * half * half - 0.5 * TRANSPORT_ACCEL * (2 * half - t) ** 2)
-            p = p0 + np.array([d, 0.0, 0.0])
-            c.changeConstraint(self.grip_cid, [float(v) for v in p], orn, maxForce=400)
+            p = [p0[0] + d, p0[1] + 0.0, p0[2] + 0.0]  # elementwise as p0 + [d, 0, 0] in numpy
+            c.changeConstraint(self.grip_cid, p, orn, maxForce=400)
             self._step_carrying()
         self._step_carrying(int(0.05 / self.settings.dt))
         still = body in self._touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
