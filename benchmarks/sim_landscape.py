@@ -52,10 +52,17 @@ def _job(args: tuple[str, str, dict[str, float], int, dict]) -> dict:
     name, tag, params, seed, settings = args
     spec = C.get(name)
     mesh = C.write_mesh(name, MESH_DIR)
-    out = evaluate(EvalRequest(object_name=name, params=params, seed=seed, settings=SimSettings(**settings)),
+    out = evaluate(EvalRequest(object_name=name, params=params, seed=seed, settings=make_settings(settings)),
                    spec, mesh)
     return {"object": name, "tag": tag, "seed": seed, "status": out.status.value, "score": out.score,
             "cpu_s": out.cpu_s}
+
+
+def make_settings(settings: dict) -> SimSettings:
+    """``SimSettings`` from the script's settings dict: ``{"legacy": True, ...}`` starts from
+    ``SimSettings.legacy()`` (the old default), otherwise from today's default."""
+    kw = dict(settings)
+    return SimSettings.legacy(**kw) if kw.pop("legacy", False) else SimSettings(**kw)
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
@@ -100,9 +107,13 @@ def main() -> None:  # noqa: C901
     ap.add_argument("--objects", nargs="*", default=None, help="default: every built-in catalogue object")
     ap.add_argument("--out", default="benchmarks/results/sim_landscape")
     ap.add_argument("--report-only", action="store_true", help="summarise what OUT.jsonl holds, run nothing")
+    ap.add_argument("--legacy", action="store_true",
+                    help="the old default settings (SimSettings.legacy()) instead of today's SimSettings()")
     args = ap.parse_args()
 
-    settings = {"attempts": args.attempts, "n_instances": args.instances}
+    settings: dict = {"attempts": args.attempts, "n_instances": args.instances}
+    if args.legacy:
+        settings["legacy"] = True
     objects = args.objects or C.names()
     sets = param_sets(args.k, args.param_seed)
     default = {p.name: (p.lo + p.hi) / 2 for p in DEFAULT_SPACE.parameters}
@@ -129,7 +140,8 @@ def main() -> None:  # noqa: C901
     for name in objects:  # decompose every mesh once, before the pool forks
         from worker.sim.assets import prepare_assets
 
-        prepare_assets(C.write_mesh(name, MESH_DIR), SimSettings().max_convex_pieces)
+        st = make_settings(settings)
+        prepare_assets(C.write_mesh(name, MESH_DIR), st.max_convex_pieces, hull_vertex_budget=st.hull_vertex_budget)
     t0 = time.time()
     if args.report_only:
         report(done, objects, args, settings)
@@ -163,8 +175,8 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         "",
         f"`python benchmarks/sim_landscape.py --k {args.k} --attempts {args.attempts} --instances {args.instances}` "
         f"— {k} random parameter sets (of {args.k} asked)  (uniform in the default box, seed {args.param_seed}); set i uses "
-        f"evaluation seed 1000+i on every object. Reduced settings for cost: {settings} "
-        "(dt 1/120 s, 10 solver iterations, ≤6 convex pieces otherwise as default).",
+        f"evaluation seed 1000+i on every object. Reduced settings for cost: {settings}; in full "
+        f"{make_settings(settings).model_dump()} (fingerprint {make_settings(settings).fingerprint()}).",
         "",
         "## Similar pairs",
         "",
@@ -209,6 +221,11 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
             cross_ov.append(len(top_set(S[a][ok], 0.35) & top_set(S[b][ok], 0.35)) / max(1, len(top_set(S[a][ok], 0.35))))
             cross_pr.append(profile_r(prof[a], prof[b]))
 
+    from scipy.stats import mannwhitneyu
+
+    sim_ok, cross_ok = [v for v in sim_rho if not math.isnan(v)], [v for v in cross_rho if not math.isnan(v)]
+    mw_p = float(mannwhitneyu(sim_ok, cross_ok, alternative="greater").pvalue) if sim_ok and cross_ok else float("nan")
+
     def ms(x: list[float]) -> str:
         x = [v for v in x if not math.isnan(v)]
         return f"{np.mean(x):.2f} ± {np.std(x):.2f} (n={len(x)})" if x else "n/a"
@@ -222,6 +239,8 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         f"| similar pairs | {ms(sim_rho)} | {ms(sim_ov)} | {ms(sim_pr)} |",
         f"| dissimilar pairs (fixed list) | {ms(dis_rho)} | {ms(dis_ov)} | {ms(dis_pr)} |",
         f"| every cross-family pair | {ms(cross_rho)} | {ms(cross_ov)} | {ms(cross_pr)} |",
+        "",
+        f"Similar pairs' Spearman ρ > every cross-family pair's: one-sided Mann–Whitney p = {mw_p:.4f}.",
         "",
         "Effect-profile r: the Pearson correlation of two objects' parameter-effect profiles (the 9 Spearman "
         "ρ between each parameter's value and the score over the random sets): do the same parameters "

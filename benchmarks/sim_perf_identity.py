@@ -8,7 +8,10 @@ every attempt as exact hex floats, and the final pose of every heap object as he
 covers the physics). Record on the reference tree, then compare on the changed tree:
 
     cd /work/main && python /path/to/benchmarks/sim_perf_identity.py --record /tmp/ref.json [--quick]
-    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick]
+    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default]
+
+The evaluations use ``SimSettings.legacy()`` (the old default, which every recorded reference
+was made with) unless ``--settings default`` asks for today's ``SimSettings()``.
 
 The script imports the simulator of the current working directory (``sys.path[0] = cwd``), so
 the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
@@ -66,8 +69,15 @@ def _hex(xs) -> list[str]:
     return [float(x).hex() for x in xs]
 
 
-def fingerprint(case: tuple[str, int, int, int, int]) -> dict:
-    """Run one evaluation with hooks that only observe, and return its fingerprint."""
+#: the settings an identity run uses: ``legacy`` (the old default, which the recorded
+#: references were made with; ``SimSettings.legacy()``) or ``default`` (today's ``SimSettings()``)
+SETTINGS = {"legacy": SimSettings.legacy, "default": SimSettings}
+
+
+def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "legacy") -> dict:
+    """Run one evaluation with hooks that only observe, and return its fingerprint.
+
+    ``settings_name``: a key of :data:`SETTINGS`; the case's attempts and heap size replace its."""
     import importlib
 
     E = importlib.import_module("worker.sim.evaluate")  # the package re-exports a function of that name
@@ -75,7 +85,7 @@ def fingerprint(case: tuple[str, int, int, int, int]) -> dict:
     from worker.sim.assets import cache_dir, prepare_assets
 
     name, pidx, seed, attempts, n = case
-    settings = SimSettings(attempts=attempts, n_instances=n)
+    settings = SETTINGS[settings_name](attempts=attempts, n_instances=n)
     mesh = C.write_mesh(name, cache_dir() / "meshes")
     prepare_assets(mesh, settings.max_convex_pieces)
     frames: list[str] = []
@@ -112,7 +122,7 @@ def fingerprint(case: tuple[str, int, int, int, int]) -> dict:
     for a in d["attempts"]:
         a.pop("wall_s")
     return {"case": list(case), "outcome": d, "frames": frames, "picks": picks, "final_poses": poses,
-            "cpu_s": out.cpu_s}
+            "cpu_s": out.cpu_s, "settings_fingerprint": settings.fingerprint()}
 
 
 def compare(ref: dict, got: dict) -> str | None:
@@ -132,12 +142,14 @@ def main() -> None:
     g.add_argument("--record", type=Path)
     g.add_argument("--compare", type=Path)
     ap.add_argument("--quick", action="store_true", help="only the regression test's 4 small cases")
+    ap.add_argument("--settings", choices=sorted(SETTINGS), default="legacy",
+                    help="legacy: the old default the recorded references use (default); default: SimSettings()")
     args = ap.parse_args()
     cases = QUICK_CASES if args.quick else full_cases()
     if args.record:
         res = []
         for case in cases:
-            res.append(fingerprint(case))
+            res.append(fingerprint(case, args.settings))
             print(case, res[-1]["outcome"]["score"], f"{res[-1]['cpu_s']:.2f} s", flush=True)
         args.record.write_text(json.dumps(res, indent=1) + "\n")
         print(f"recorded {len(res)} evaluations in {args.record}")
@@ -150,7 +162,7 @@ def main() -> None:
             print(f"{case}: not in the reference file")
             bad += 1
             continue
-        got = fingerprint(case)
+        got = fingerprint(case, args.settings)
         diff = compare(ref[tuple(case)], got)
         cpu_ref += ref[tuple(case)].get("cpu_s", 0.0)
         cpu_new += got["cpu_s"]

@@ -15,11 +15,26 @@ from enum import Enum
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 
+#: Settings added after the first results of simulator version 2, each with the value that
+#: reproduces the behaviour from before it existed (bit for bit). :meth:`SimSettings.fingerprint`
+#: leaves such a field out while it has this value, so settings equal to the old behaviour keep
+#: the fingerprint they always had (``2aaaeaede8370ce1`` for the old default), and
+#: :meth:`SimSettings.from_stored` reads settings stored before the field existed as this value.
+LEGACY_VALUES: dict[str, object] = {
+    "resettle_max_s": 0.6,
+    "settle_check_steps": 6,
+    "freeze_when_clear": False,
+    "hull_vertex_budget": None,
+}
+
+
 class SimSettings(BaseModel):
     """Physics and protocol settings of one simulated evaluation.
 
     Solver settings shift the score level: pick one setting per campaign, record it with every
-    result (:meth:`fingerprint`), never mix.
+    result (:meth:`fingerprint`), never mix. :meth:`legacy` gives the settings that were the
+    default before the cheaper physics (``resettle_max_s``, ``settle_check_steps``,
+    ``freeze_when_clear``, ``hull_vertex_budget``; docs/simulator.md) became it.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -31,11 +46,46 @@ class SimSettings(BaseModel):
     image_width: int = Field(320, ge=32, le=2048)
     image_height: int = Field(240, ge=32, le=2048)
     max_convex_pieces: int = Field(6, ge=1, le=64)
+    hull_vertex_budget: int | None = Field(
+        96, ge=8, le=10_000,
+        description="hull vertices of all convex pieces of an object together, shared equally among them "
+        "(each piece keeps min(32, budget // pieces), at least 8; farthest-point selection); "
+        "None = 32 per piece, the old behaviour")
     time_limit_s: float = Field(120.0, gt=0, description="wall-clock limit of one evaluation")
+    resettle_max_s: float = Field(
+        0.35, gt=0, le=5.0,
+        description="longest settle after each attempt (s of simulated time; it stops earlier once every "
+        "object is at rest); old behaviour 0.6")
+    settle_check_steps: int = Field(
+        2, ge=1, le=60,
+        description="every settle checks whether every object is at rest after this many physics steps; "
+        "old behaviour 6")
+    freeze_when_clear: bool = Field(
+        True,
+        description="freeze the rest of the heap during the lift as soon as the load touches nothing but "
+        "the gripper (instead of at the end of the lift); old behaviour false")
+
+    @classmethod
+    def legacy(cls, **overrides: object) -> SimSettings:
+        """The settings that reproduce the old default (simulator version 2 before the cheaper
+        physics): every field of :data:`LEGACY_VALUES` at its old value, plus ``overrides``."""
+        return cls(**{**LEGACY_VALUES, **overrides})
+
+    @classmethod
+    def from_stored(cls, data: dict) -> SimSettings:
+        """Settings read back from a stored result: a field missing from ``data`` was stored
+        before it existed, so it takes its old value (:data:`LEGACY_VALUES`), not today's default."""
+        return cls(**{**LEGACY_VALUES, **data})
 
     def fingerprint(self) -> str:
-        """Short stable hash of every setting, stored with each result."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        """Short stable hash of every setting, stored with each result. A field of
+        :data:`LEGACY_VALUES` at its old value is left out of the hash, so settings that behave
+        as before have the fingerprint they had before the field was added."""
+        d = self.model_dump(mode="json")
+        for k, v in LEGACY_VALUES.items():
+            if d[k] == v and type(d[k]) is type(v):
+                del d[k]
+        blob = json.dumps(d, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
 

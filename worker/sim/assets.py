@@ -3,7 +3,8 @@
 A mesh file (OBJ/STL/PLY, in **metres**) is checked (non-empty, finite, manifold edges, sane
 scale), centred on its centre of mass, and split into at most ``max_pieces`` convex pieces with
 ``pybullet.vhacd`` (pieces beyond the limit are merged greedily, the pair whose merged hull adds
-the least volume first), each piece cut to ``MAX_HULL_VERTICES`` hull vertices. The result
+the least volume first), each piece cut to ``MAX_HULL_VERTICES`` hull vertices, or fewer under a
+per-object vertex budget (:func:`piece_vertex_cap`). The result
 lives in ``$BOFARM_CACHE_DIR/sim/<sha256>-<pieces>-v<CACHE_VERSION>/``
 (default ``~/.cache/bofarm``): ``visual.obj`` (the centred mesh), ``hull_<i>.obj`` (one convex
 piece each) and ``meta.json``; it is computed once per (mesh bytes, max pieces) and reused.
@@ -28,6 +29,8 @@ CACHE_VERSION = 5
 #: each convex piece keeps at most this many hull vertices (a merged piece can have 200+; the
 #: narrow phase costs grow with them: elbow heaps stepped ~27 % faster at 32 than uncapped)
 MAX_HULL_VERTICES = 32
+#: a hull vertex budget (SimSettings.hull_vertex_budget) never cuts a piece below this
+MIN_HULL_VERTICES = 8
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
@@ -214,10 +217,22 @@ def _write_hull_obj(points: np.ndarray, path: Path) -> None:
     hull.export(path, file_type="obj")
 
 
-def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None) -> ObjectAssets:
+def piece_vertex_cap(n_pieces: int, budget: int | None) -> int:
+    """Hull vertices each of ``n_pieces`` convex pieces may keep: ``MAX_HULL_VERTICES``, or less
+    when the object's total ``budget`` (``SimSettings.hull_vertex_budget``; None = no budget)
+    shared equally among its pieces is smaller (never under ``MIN_HULL_VERTICES``)."""
+    if budget is None:
+        return MAX_HULL_VERTICES
+    return max(MIN_HULL_VERTICES, min(MAX_HULL_VERTICES, budget // max(1, n_pieces)))
+
+
+def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None,
+                   hull_vertex_budget: int | None = None) -> ObjectAssets:
     """Check ``mesh_file``, decompose it once, and return the cached asset files.
 
-    Raises :class:`MeshError` for a bad mesh (before anything is simulated).
+    ``hull_vertex_budget``: hull vertices of all pieces together (:func:`piece_vertex_cap`;
+    ``SimSettings.hull_vertex_budget``); None: ``MAX_HULL_VERTICES`` per piece. Raises
+    :class:`MeshError` for a bad mesh (before anything is simulated).
     """
     import trimesh
 
@@ -225,7 +240,9 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
         import pybullet
 
     sha = sha256_file(mesh_file)
-    base = (root or cache_dir()) / "sim" / f"{sha}-{max_pieces}-v{CACHE_VERSION}"
+    # without a budget the entry keeps its name from before the budget existed
+    hv = "" if hull_vertex_budget is None else f"-b{hull_vertex_budget}"
+    base = (root or cache_dir()) / "sim" / f"{sha}-{max_pieces}{hv}-v{CACHE_VERSION}"
     cached = _read_cache(base, sha)
     if cached is not None:
         return cached
@@ -252,7 +269,9 @@ def prepare_assets(mesh_file: Path, max_pieces: int, *, root: Path | None = None
     pieces = _read_obj_pieces(tmp / "vhacd.obj") if (tmp / "vhacd.obj").is_file() else []
     if not pieces:  # V-HACD failed (degenerate input): fall back to the convex hull
         pieces = [np.asarray(mesh.convex_hull.vertices)]
-    pieces = [reduce_hull_vertices(p) for p in merge_pieces(pieces, max_pieces)]
+    pieces = merge_pieces(pieces, max_pieces)
+    cap = piece_vertex_cap(len(pieces), hull_vertex_budget)
+    pieces = [reduce_hull_vertices(p, cap) for p in pieces]
     names = []
     for i, pts in enumerate(pieces):
         _write_hull_obj(pts, tmp / f"hull_{i}.obj")

@@ -46,7 +46,8 @@ class BinPickingSim:
     def __init__(self, obj: ObjectSpec, mesh_file: Path, settings: SimSettings, seed: int,
                  deadline: float | None = None) -> None:
         self.settings = settings
-        self.assets = prepare_assets(Path(mesh_file), settings.max_convex_pieces)
+        self.assets = prepare_assets(Path(mesh_file), settings.max_convex_pieces,
+                                     hull_vertex_budget=settings.hull_vertex_budget)
         dl = deadline if deadline is not None else time.monotonic() + settings.time_limit_s
         self.world = BinWorld.create(obj, self.assets, settings, seed, dl)
         try:
@@ -99,7 +100,7 @@ class BinPickingSim:
             w.park()
             w.check_sanity()
             w.refill_outside()
-            w.settle(max_time=0.6, min_time=0.1, wake=True)
+            w.settle(max_time=self.settings.resettle_max_s, min_time=0.1, wake=True)
             status = {"delivered": AttemptStatus.DELIVERED, "dropped": AttemptStatus.DROPPED,
                       "missed": AttemptStatus.MISSED}[res.status]
             return done(status, res.reason)

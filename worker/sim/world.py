@@ -358,8 +358,9 @@ class BinWorld:
             self.clock.tick()
 
     def settle(self, max_time: float, min_time: float = 0.1, wake: bool = False) -> None:
-        """Step until every object is still (checked every 6 steps) or ``max_time`` passed; then
-        put every object to sleep (they wake on contact). ``wake``: wake every object first."""
+        """Step until every object is still (checked every ``settings.settle_check_steps`` steps)
+        or ``max_time`` passed; then put every object to sleep (they wake on contact). ``wake``:
+        wake every object first."""
         import pybullet
 
         c = self.client
@@ -368,10 +369,11 @@ class BinWorld:
                 c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_WAKE_UP)
         steps_max = int(max_time / self.settings.dt)
         steps_min = int(min_time / self.settings.dt)
+        every = self.settings.settle_check_steps
         done = 0
         while done < steps_max:
-            self.step(6)
-            done += 6
+            self.step(every)
+            done += every
             if done < steps_min:
                 continue
             moving = False
@@ -584,12 +586,33 @@ class BinWorld:
         held0 = self._held_bodies()
         pre_z = {b: c.getBasePositionAndOrientation(b)[0][2] for b in self.bodies}
         lifted = [base[0], base[1], base[2] + LIFT_HEIGHT]
-        self._move(base, lifted, orn, LIFT_HEIGHT / LIFT_SPEED)
-        # the grasped object has left the heap: freeze the rest of the heap until the gripper
-        # has gone (it settles afterwards), so hold and transport only simulate what is held
-        held_now = set(self._touching())
-        for h in sorted(held_now):  # what hangs on the load (a hooked ring) stays part of it
-            held_now |= {cp[2] for cp in c.getContactPoints(bodyA=h) if cp[2] in self.bodies}
+        self._isolation, self._isolated = None, False  # set again by the lift's freeze
+        try:
+            if self.settings.freeze_when_clear:
+                self._lift_freezing_when_clear(base, lifted, orn)
+            else:
+                self._move(base, lifted, orn, LIFT_HEIGHT / LIFT_SPEED)
+                self._freeze_heap()
+            return self._hold_and_transport(held0, pre_z, guard, lifted, orn, steps0)
+        finally:
+            self._set_isolated(False)
+
+    def _load(self) -> set[int]:
+        """The load: the objects touching the gripper, plus what touches them (a hooked ring)."""
+        c = self.client
+        load = set(self._touching())
+        for h in sorted(load):
+            load |= {cp[2] for cp in c.getContactPoints(bodyA=h) if cp[2] in self.bodies}
+        return load
+
+    def _freeze_heap(self, load: set[int] | None = None) -> None:
+        """Freeze (put to sleep) every object outside the load (:meth:`_load` when ``load`` is
+        None) and isolate it from the gripper and the load (:meth:`_set_isolated`), so that
+        only what is carried is simulated; the heap settles after the gripper has gone."""
+        import pybullet
+
+        c = self.client
+        held_now = self._load() if load is None else load
         frozen = [b for b in self.bodies if b not in held_now]
         for b in frozen:
             c.changeDynamics(b, -1, activationState=pybullet.ACTIVATION_STATE_SLEEP)
@@ -600,10 +623,35 @@ class BinWorld:
         self._isolation = (sorted(held_now), frozen,
                            {b: c.getBasePositionAndOrientation(b)[0][2] for b in held_now})
         self._set_isolated(True)
-        try:
-            return self._hold_and_transport(held0, pre_z, guard, lifted, orn, steps0)
-        finally:
-            self._set_isolated(False)
+
+    def _lift_freezing_when_clear(self, base, lifted, orn) -> None:
+        """The lift of :meth:`execute_grasp` (same path and speed as :meth:`_move`), with the rest
+        of the heap frozen (:meth:`_freeze_heap`) as soon as the load is clear of it: checked
+        every ``settings.settle_check_steps`` steps, the load (what touches the gripper, and
+        what touches that; possibly nothing) touches no other object. From then on the lift
+        steps like hold and transport (:meth:`_step_carrying`); if the load never clears, the
+        heap is frozen at the end of the lift (as without ``freeze_when_clear``)."""
+        c = self.client
+        n = max(1, int(round((LIFT_HEIGHT / LIFT_SPEED) / self.settings.dt)))
+        s, e = [float(x) for x in base], [float(x) for x in lifted]
+        every = self.settings.settle_check_steps
+        frozen = False
+        for k in range(1, n + 1):
+            f = k / n
+            p = [a + (b - a) * f for a, b in zip(s, e)]  # the same waypoints as _move
+            c.changeConstraint(self.grip_cid, p, orn, maxForce=400)
+            if frozen:
+                self._step_carrying()
+                continue
+            self.step()
+            if k % every == 0 and k < n:
+                load = self._load()
+                if all(cp[2] in load or cp[2] not in self.bodies for h in sorted(load)
+                       for cp in c.getContactPoints(bodyA=h)):
+                    self._freeze_heap(load)
+                    frozen = True
+        if not frozen:
+            self._freeze_heap()
 
     def _set_isolated(self, on: bool) -> None:
         """Disable (``on``) or restore collisions between the gripper + held bodies and the
