@@ -34,7 +34,8 @@ s = SimSettings()
 for line in sys.stdin:
     name, seed = line.split()
     mesh = C.write_mesh(name, cache_dir() / "meshes")
-    prepare_assets(mesh, s.max_convex_pieces)  # cached after the first call: not timed
+    kw = {'hull_vertex_budget': s.hull_vertex_budget} if hasattr(s, 'hull_vertex_budget') else {}  # older trees
+    prepare_assets(mesh, s.max_convex_pieces, **kw)  # cached after the first call: not timed
     out = evaluate(EvalRequest(object_name=name, params=DEFAULT_POINT, seed=int(seed), settings=s), C.get(name), mesh)
     print(json.dumps({"cpu_s": out.cpu_s, "score": out.score}), flush=True)
 """

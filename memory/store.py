@@ -528,7 +528,7 @@ class MemoryStore:
             condition=r["condition"], phase=EvalPhase(r["phase"]), iteration=r["iteration"],
             attempt_id=r["attempt_id"], params={n: r[n] for n in PARAM_NAMES}, outcome=outcome,
             seed=r["seed"],
-            sim_settings=SimSettings(**json.loads(r["sim_settings"])) if r["sim_settings"] else None,
+            sim_settings=SimSettings.from_stored(json.loads(r["sim_settings"])) if r["sim_settings"] else None,
             worker_id=r["worker_id"], created_at=r["created_at"],
         )
 
