@@ -49,6 +49,11 @@ def test_a_campaign_with_a_bad_sim_setting_is_a_config_error() -> None:
         parse_campaign(text, "yaml")
     ok = parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\nsim: {resettle_max_s: 0.6}\n", "yaml")
     assert ok.sim.resettle_max_s == 0.6
+    # the block docs/reproduce.md gives for repeating the old figures: the old fingerprint again
+    old = parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\nsim: {resettle_max_s: 0.6, "
+                         "settle_check_steps: 6, freeze_when_clear: false, hull_vertex_budget: null}\n", "yaml")
+    assert old.settings == SimSettings.legacy() and old.settings.fingerprint() == OLD_DEFAULT_FINGERPRINT
+    assert parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\n", "yaml").settings == SimSettings()
 
 
 def test_old_behaviour_keeps_its_old_fingerprint_and_the_new_default_has_another() -> None:
