@@ -92,7 +92,7 @@ class StepClock:
 _HOT_CALLS = (
     "stepSimulation", "getBasePositionAndOrientation", "getBaseVelocity", "changeConstraint",
     "getContactPoints", "changeDynamics", "resetBasePositionAndOrientation", "resetBaseVelocity",
-    "setCollisionFilterPair", "getJointState", "resetJointState", "setJointMotorControl2",
+    "setCollisionFilterPair", "getJointState", "resetJointState", "setJointMotorControl2", "getAABB",
 )
 
 
@@ -624,13 +624,24 @@ class BinWorld:
                            {b: c.getBasePositionAndOrientation(b)[0][2] for b in held_now})
         self._set_isolated(True)
 
+    def _clear_of_heap(self, load: set[int]) -> bool:
+        """True when the gripper and ``load`` are above the rest of the heap: the lowest point of
+        their bounding boxes lies higher than the highest point of every other object's box, so
+        rising further they cannot touch it (only a falling load can, and that ends the isolation)."""
+        c = self.client
+        lowest = min(c.getAABB(self.gripper, link)[0][2] for link in (-1, 0, 1))
+        for b in load:
+            lowest = min(lowest, c.getAABB(b)[0][2])
+        highest = max((c.getAABB(b)[1][2] for b in self.bodies if b not in load), default=-math.inf)
+        return lowest > highest
+
     def _lift_freezing_when_clear(self, base, lifted, orn) -> None:
         """The lift of :meth:`execute_grasp` (same path and speed as :meth:`_move`), with the rest
-        of the heap frozen (:meth:`_freeze_heap`) as soon as the load is clear of it: checked
-        every ``settings.settle_check_steps`` steps, the load (what touches the gripper, and
-        what touches that; possibly nothing) touches no other object. From then on the lift
-        steps like hold and transport (:meth:`_step_carrying`); if the load never clears, the
-        heap is frozen at the end of the lift (as without ``freeze_when_clear``)."""
+        of the heap frozen (:meth:`_freeze_heap`) as soon as the gripper and the load (what
+        touches the gripper, and what touches that; possibly nothing) are above the rest of the
+        heap (:meth:`_clear_of_heap`, checked every ``settings.settle_check_steps`` steps). From
+        then on the lift steps like hold and transport (:meth:`_step_carrying`); if they never
+        clear the heap, it is frozen at the end of the lift (as without ``freeze_when_clear``)."""
         c = self.client
         n = max(1, int(round((LIFT_HEIGHT / LIFT_SPEED) / self.settings.dt)))
         s, e = [float(x) for x in base], [float(x) for x in lifted]
@@ -646,8 +657,7 @@ class BinWorld:
             self.step()
             if k % every == 0 and k < n:
                 load = self._load()
-                if all(cp[2] in load or cp[2] not in self.bodies for h in sorted(load)
-                       for cp in c.getContactPoints(bodyA=h)):
+                if self._clear_of_heap(load):
                     self._freeze_heap(load)
                     frozen = True
         if not frozen:

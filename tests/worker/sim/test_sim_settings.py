@@ -86,13 +86,19 @@ def test_piece_vertex_cap() -> None:
     assert piece_vertex_cap(64, 96) == MIN_HULL_VERTICES
 
 
-def test_the_budget_cuts_the_pieces_only_where_it_binds(tmp_path: Path) -> None:
-    # two separate balls: two convex pieces of 32 vertices each (V-HACD gives 64, cut to 32)
+def _dumbbell(tmp_path: Path) -> Path:
+    """Two separate balls in one mesh: two convex pieces of 32 hull vertices each (quick to
+    decompose, unlike a catalogue elbow)."""
     a = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
     b = a.copy()
     b.apply_translation([0.06, 0.0, 0.0])
     mesh = tmp_path / "dumbbell.obj"
     trimesh.util.concatenate([a, b]).export(mesh)
+    return mesh
+
+
+def test_the_budget_cuts_the_pieces_only_where_it_binds(tmp_path: Path) -> None:
+    mesh = _dumbbell(tmp_path)  # V-HACD gives two 64-vertex pieces, cut to 32 without a budget
     old = prepare_assets(mesh, 6)
     assert len(old.hull_files) == 2
     assert all(len(trimesh.load(f, force="mesh").vertices) == MAX_HULL_VERTICES for f in old.hull_files)
@@ -143,14 +149,16 @@ def test_the_heap_freezes_during_the_lift_once_the_load_is_clear(tmp_path: Path)
 
 
 def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None:
-    """Every new mechanism on (a multi-piece object under the vertex budget, early freezing,
+    """Every new mechanism on (a multi-piece object cut by a vertex budget, early freezing,
     frequent rest checks, the short re-settle): a fresh interpreter gives the same outcome."""
-    from shared import catalogue
+    from shared.objects import ObjectSpec
+    from worker.sim.assets import sha256_file
 
-    name = "elbow_small"
-    spec = catalogue.get(name)
-    mesh = catalogue.write_mesh(name, tmp_path)
-    req = EvalRequest(object_name=name, params=DEFAULT_POINT, seed=4, settings=SimSettings(attempts=4, n_instances=5))
+    mesh = _dumbbell(tmp_path)
+    spec = ObjectSpec(name="dumbbell", mass_kg=0.1, friction=0.6, mesh_sha256=sha256_file(mesh))
+    settings = SimSettings(attempts=4, n_instances=5, hull_vertex_budget=32)  # 16 vertices per piece
+    params = {**DEFAULT_POINT, "p3": 50.0, "p4": 12.0, "p7": 250.0}
+    req = EvalRequest(object_name=spec.name, params=params, seed=4, settings=settings)
     code = (
         "import json, sys\n"
         "from pathlib import Path\n"
@@ -169,5 +177,6 @@ def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None
     there = json.loads(res.stdout.strip().splitlines()[-1])
     here = evaluate(req, spec, mesh)
     assert here.status is EvalStatus.OK and here.settings_fingerprint == req.settings.fingerprint()
+    assert "delivered" in {a.status.value for a in here.attempts}  # grasps ran: lift, freeze, re-settle
     assert there[0] == here.score
     assert [tuple(x) for x in there[1]] == [(a.status.value, a.reason, a.sim_time_s) for a in here.attempts]
