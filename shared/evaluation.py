@@ -61,9 +61,9 @@ class SimSettings(BaseModel):
         description="every settle checks whether every object is at rest after this many physics steps; "
         "old behaviour 6")
     freeze_when_clear: bool = Field(
-        True,
-        description="freeze the rest of the heap during the lift as soon as the load touches nothing but "
-        "the gripper (instead of at the end of the lift); old behaviour false")
+        False,
+        description="freeze the rest of the heap during the lift as soon as the gripper and the load are "
+        "above it (instead of at the end of the lift); measured, not worth it: off by default, as before")
 
     @classmethod
     def legacy(cls, **overrides: object) -> SimSettings:

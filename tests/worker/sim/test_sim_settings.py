@@ -62,11 +62,13 @@ def test_old_behaviour_keeps_its_old_fingerprint_and_the_new_default_has_another
     assert all(getattr(legacy, k) == v for k, v in LEGACY_VALUES.items())
     new = SimSettings()
     assert new.fingerprint() != OLD_DEFAULT_FINGERPRINT
-    assert all(getattr(new, k) != v for k, v in LEGACY_VALUES.items())  # every new field is on by default
+    # every new field but freeze_when_clear (measured, not worth it) differs from its old value by default
+    assert {k for k, v in LEGACY_VALUES.items() if getattr(new, k) != v} == set(LEGACY_VALUES) - {"freeze_when_clear"}
     # each new field on its own changes the fingerprint; another old field still counts
-    for k in LEGACY_VALUES:
+    for k in set(LEGACY_VALUES) - {"freeze_when_clear"}:
         one = SimSettings.legacy(**{k: getattr(new, k)})
         assert one.fingerprint() not in (OLD_DEFAULT_FINGERPRINT, new.fingerprint()), k
+    assert SimSettings.legacy(freeze_when_clear=True).fingerprint() != OLD_DEFAULT_FINGERPRINT
     assert SimSettings.legacy(attempts=6).fingerprint() != OLD_DEFAULT_FINGERPRINT
 
 
@@ -149,14 +151,14 @@ def test_the_heap_freezes_during_the_lift_once_the_load_is_clear(tmp_path: Path)
 
 
 def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None:
-    """Every new mechanism on (a multi-piece object cut by a vertex budget, early freezing,
-    frequent rest checks, the short re-settle): a fresh interpreter gives the same outcome."""
+    """Every new mechanism on (a multi-piece object cut by a vertex budget, frequent rest checks,
+    the short re-settle, and early freezing too): a fresh interpreter gives the same outcome."""
     from shared.objects import ObjectSpec
     from worker.sim.assets import sha256_file
 
     mesh = _dumbbell(tmp_path)
     spec = ObjectSpec(name="dumbbell", mass_kg=0.1, friction=0.6, mesh_sha256=sha256_file(mesh))
-    settings = SimSettings(attempts=4, n_instances=5, hull_vertex_budget=32)  # 16 vertices per piece
+    settings = SimSettings(attempts=4, n_instances=5, hull_vertex_budget=32, freeze_when_clear=True)  # 16 per piece
     params = {**DEFAULT_POINT, "p3": 50.0, "p4": 12.0, "p7": 250.0}
     req = EvalRequest(object_name=spec.name, params=params, seed=4, settings=settings)
     code = (
