@@ -14,7 +14,11 @@ Usage (CPU heavy; run it niced, in the background):
         --out benchmarks/results/sim_landscape
 
 Results are appended per evaluation to ``OUT.jsonl`` (a rerun resumes) and summarised in
-``OUT.md``. Reduced attempts/instances make it affordable; they are printed with the results.
+``OUT.md``. Reduced attempts/instances make it affordable; they are printed with the results,
+with the full settings and their fingerprint. The other settings are today's default
+``SimSettings()``; ``--legacy`` uses the old default ``SimSettings.legacy()`` instead (e.g.
+``--legacy --report-only --out benchmarks/results/sim_landscape`` re-summarises the old run).
+The summary includes a one-sided Mann-Whitney test: similar pairs' rho > cross-family pairs' rho.
 """
 
 from __future__ import annotations
