@@ -144,12 +144,18 @@ def wait_done(d: Dispatcher, n: int, timeout: float = 300) -> list[tuple[float, 
 
 
 # --- latency and throughput with real worker processes ----------------------------------------------
+#: ``ZENOH_RUNTIME`` of the worker processes (``--worker-zenoh-runtime``); None: as this process
+WORKER_RUNTIME: str | None = None
+
+
 def real_workers(c: Coordinator, n: int, slots: int, settle_s: float = 1.0) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if WORKER_RUNTIME is not None:
+        env["ZENOH_RUNTIME"] = WORKER_RUNTIME
     for i in range(n):
         c.procs.append(
             launch(c.endpoint, slots, "trivial", worker_id=f"bench{i}", cwd=ROOT,
-                   extra_args=("--cache-dir", "/tmp/bofarm-bench-cache"),
-                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+                   extra_args=("--cache-dir", "/tmp/bofarm-bench-cache"), env=env)
         )
     c.wait_slots(n * slots)
     time.sleep(settle_s)
@@ -423,8 +429,20 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=4, help="synthetic workers (capacity)")
     ap.add_argument("--slots-per-worker", type=int, default=30)
     ap.add_argument("--eval-ms", type=float, default=50.0)
+    ap.add_argument("--zenoh-runtime", default=None,
+                    help="ZENOH_RUNTIME of this process and (unless --worker-zenoh-runtime) the workers; "
+                         "'()' = Zenoh's own thread pools; default: the environment, else bofarm's default")
+    ap.add_argument("--worker-zenoh-runtime", default=None, help="ZENOH_RUNTIME of the worker processes only")
     args = ap.parse_args()
+    global WORKER_RUNTIME
+    if args.zenoh_runtime is not None:
+        os.environ["ZENOH_RUNTIME"] = args.zenoh_runtime
+    WORKER_RUNTIME = args.worker_zenoh_runtime
+    from shared.transport import apply_runtime_default
+
+    rt = apply_runtime_default()
     print(f"bofarm dispatch benchmark — {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    print(f"ZENOH_RUNTIME: coordinator {rt!r}, workers {WORKER_RUNTIME or rt!r}")
     for w in args.which:
         if w == "latency":
             bench_latency(args)

@@ -20,11 +20,20 @@ the password in clear); log ``security.describe()``.
 
 ``zenoh`` is imported lazily (inside :meth:`to_zenoh`/:func:`open_session`) so that importing
 ``shared`` stays cheap.
+
+Zenoh's own threads: every process runs Zenoh's tokio runtimes (``app``, ``acc``, ``tx``,
+``rx``, ``net``: 5–6 threads by default). :func:`open_session_entries` hands them all over to the
+``app`` runtime (one thread, :data:`ZENOH_RUNTIME_DEFAULT`) unless the ``ZENOH_RUNTIME``
+environment variable is already set: on this project's 2-core machine that halves the dispatch
+overhead of a job (docs/protocol.md, "Zenoh's threads"). Zenoh reads the variable once, when a
+process first starts its runtime, so it is process-wide; ``ZENOH_RUNTIME='()'`` restores Zenoh's
+own pools.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 from enum import Enum
 from typing import TYPE_CHECKING, Any
@@ -42,6 +51,22 @@ _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 
 
 _PLAIN = SecurityConfig()
+
+#: Zenoh's tokio runtimes of every bofarm process (RON, the syntax of Zenoh's ``ZENOH_RUNTIME``
+#: environment variable): ``rx``, ``tx``, ``acc`` and ``net`` are handed over to ``app``, whose
+#: one worker thread then does all of the session's network I/O. Measured on 2 cores (issue 6,
+#: docs/protocol.md): a job's get and reply no longer wake a separate tx thread and a separate rx
+#: thread in each process. Zenoh callbacks then run on that one thread: they must never block
+#: (bofarm's only post to a queue or answer in tens of microseconds, as before).
+ZENOH_RUNTIME_DEFAULT = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))"
+
+
+def apply_runtime_default() -> str:
+    """Set ``ZENOH_RUNTIME`` to :data:`ZENOH_RUNTIME_DEFAULT` unless it is set already (the user's
+    setting wins); return the value in force. Takes effect only if this process has not started
+    Zenoh's runtime yet (:func:`open_session_entries` calls it before every open; child processes
+    inherit the variable)."""
+    return os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT)
 
 
 class Mode(str, Enum):
@@ -144,6 +169,7 @@ def open_session_entries(entries: dict[str, Any], mode: str = "client", where: t
     """Open a session from :meth:`TransportConfig.to_json5` entries (what a worker hands its
     spawned slot processes, so they open exactly the worker's configuration, security included;
     never log ``entries``)."""
+    apply_runtime_default()  # before Zenoh's runtime first starts in this process
     import zenoh
 
     conf = zenoh.Config()
