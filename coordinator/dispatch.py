@@ -16,8 +16,9 @@ a ``submit`` on the caller's thread (pairing included: ``session.get`` with a ca
 once) and a reply on Zenoh's callback thread (decode, checks, ``JobDone``) — two thread
 hand-offs less per job (issue 6, docs/protocol.md) — while a Zenoh callback never pairs jobs
 itself (no ``session.get`` from inside Zenoh's network thread: the dispatch thread does that).
-The service reads the outcome on :attr:`Dispatcher.events` (a ``queue.Queue``) and never touches
-the dispatcher's state.
+The service reads the outcome on :attr:`Dispatcher.events` (a ``queue.SimpleQueue``: ``get``,
+``get(timeout=...)``, ``get_nowait`` raising ``queue.Empty``; its hand-off to a waiting consumer
+is about half the cost of ``queue.Queue``'s) and never touches the dispatcher's state.
 
 Failure handling:
 
@@ -221,6 +222,7 @@ class _Job:
 @dataclass
 class _Slot:
     index: int
+    key: str = ""  # keys.slot_job(worker, index), built once when the worker joins
     job: tuple[str, int] | None = None  # (job_id, attempt) of the open get
     get_open: bool = False
     valid_reply: bool = False
@@ -255,7 +257,8 @@ class Dispatcher:
     def __init__(self, session: zenoh.Session, config: DispatchConfig | None = None) -> None:
         self.session = session
         self.config = config or DispatchConfig()
-        self.events: queue.Queue[Event] = queue.Queue()
+        #: outcomes, in order (SimpleQueue: one semaphore per hand-off, no Condition; issue 6)
+        self.events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self._pending: deque[tuple[Any, ...]] = deque()  # stimuli in arrival order (see the module docstring)
         self._wake = threading.Event()
         self._outbox: list[Event] = []  # events produced by the current holder of _lock
@@ -534,7 +537,7 @@ class Dispatcher:
             if w is not None:
                 w.last_seen = time.time()
                 return
-            w = _Worker(worker_id=worker_id, gen=next(self._gen), slots=[_Slot(i) for i in range(slots)])
+            w = _Worker(worker_id=worker_id, gen=next(self._gen), slots=[_Slot(i, keys.slot_job(worker_id, i)) for i in range(slots)])
             self._workers[worker_id] = w
             for s in w.slots:
                 self._free.append((worker_id, w.gen, s.index))
@@ -779,7 +782,7 @@ class Dispatcher:
 
         try:
             self.session.get(
-                keys.slot_job(w.worker_id, s.index),
+                s.key,
                 self._make_handler(w.worker_id, w.gen, s.index, spec.job_id, job.attempt),
                 payload=msg.encode(),
                 timeout=spec.timeout_s + self.config.late_reply_grace_s,

@@ -107,9 +107,13 @@ def _failed(reason: str, evaluator: str) -> EvalOutcome:
 
 
 # --- trivial ------------------------------------------------------------------------------------
+#: ``json.dumps(..., sort_keys=True)`` without building a new encoder per call (same output)
+_SORTED_JSON = json.JSONEncoder(sort_keys=True).encode
+
+
 def trivial_score(params: dict[str, float], seed: int) -> float:
     """Deterministic score in [0, 100] (2 decimals) from a hash of (params, seed)."""
-    blob = json.dumps({"params": params, "seed": seed}, sort_keys=True).encode()
+    blob = _SORTED_JSON({"params": params, "seed": seed}).encode()
     return int.from_bytes(hashlib.sha256(blob).digest()[:8], "big") % 10001 / 100.0
 
 
@@ -271,7 +275,11 @@ def load_evaluator(spec: str) -> Evaluator:
 
 
 @functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=64)
 def _fingerprint(settings: SimSettings) -> str:
+    """``settings.fingerprint()``, remembered: a slot sees the same few settings job after job (a
+    frozen model hashes and compares by its field values, so equal settings share one entry;
+    saves a model dump, a JSON encode and a sha256 per evaluation)."""
     return settings.fingerprint()
 
 

@@ -133,11 +133,15 @@ def _result(job: Job, worker_id: str, slot: int, **kw: Any) -> JobResult:
     )
 
 
+#: ``json.dumps(..., allow_nan=False)`` without building a new encoder per call (same output)
+_STRICT_JSON = json.JSONEncoder(allow_nan=False).encode
+
+
 def done_result_bytes(job: Job, worker_id: str, slot: int, outcome_json: bytes) -> bytes:
     """The JSON of a ``done`` :class:`JobResult` with ``outcome_json`` (an ``EvalOutcome``'s
     ``model_dump_json``) spliced in, built without a model object (the hot path: the dispatcher
     validates every result anyway; ``tests/worker/test_node.py`` checks it decodes)."""
-    head = json.dumps(
+    head = _STRICT_JSON(
         {
             "v": PROTOCOL_VERSION,
             "kind": "result",
@@ -150,8 +154,7 @@ def done_result_bytes(job: Job, worker_id: str, slot: int, outcome_json: bytes) 
             "slot": slot,
             "params": job.request.params,
             "disposition": "done",
-        },
-        allow_nan=False,
+        }
     )
     return head[:-1].encode() + b', "outcome": ' + outcome_json + b"}"
 
