@@ -24,8 +24,8 @@ the password in clear); log ``security.describe()``.
 Zenoh's own threads: every process runs Zenoh's tokio runtimes (``app``, ``acc``, ``tx``,
 ``rx``, ``net``: 5–6 threads by default). :func:`open_session_entries` hands them all over to the
 ``app`` runtime (one worker thread, :data:`ZENOH_RUNTIME_DEFAULT`; tokio may add blocking-pool threads) unless the ``ZENOH_RUNTIME``
-environment variable is already set: on this project's 2-core machine that halves the dispatch
-overhead of a job (docs/protocol.md, "Zenoh's threads"). Zenoh reads the variable once, when a
+environment variable is already set: on this project's 2-core machine that lowers the CPU per
+job and the get round trip (docs/protocol.md, "Zenoh settings" and "Issue 6 performance pass 3"). Zenoh reads the variable once, when a
 process first starts its runtime, so it is process-wide; ``ZENOH_RUNTIME='()'`` restores Zenoh's
 own pools.
 """

@@ -275,11 +275,7 @@ def load_evaluator(spec: str) -> Evaluator:
 
 
 @functools.lru_cache(maxsize=64)
-@functools.lru_cache(maxsize=64)
 def _fingerprint(settings: SimSettings) -> str:
-    """``settings.fingerprint()``, remembered: a slot sees the same few settings job after job (a
-    frozen model hashes and compares by its field values, so equal settings share one entry;
-    saves a model dump, a JSON encode and a sha256 per evaluation)."""
     return settings.fingerprint()
 
 
