@@ -27,8 +27,14 @@ def true_p(u: np.ndarray) -> float:
     return float(0.05 + 0.9 * np.exp(-6.0 * np.sum((u[:3] - np.array([0.3, 0.7, 0.4])) ** 2)))
 
 
-def time_one(n: int, seed: int, kernel: str, variant: str, gp_fit: str = "map") -> float:
-    cfg = BOConfig(n_init=n, n_infill=1, n_final=1, kernel=kernel, eqi_variant=variant, gp_fit=gp_fit)
+# the infill search before BO state version 3 (docs/bo.md), timed beside the default
+INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
+SETUPS = {"map": {"gp_fit": "map"}, "ml": {"gp_fit": "ml"}, "map_v2": {"gp_fit": "map", **INFILL_V2}}
+
+
+def time_one(n: int, seed: int, kernel: str, variant: str, setup: str = "map") -> float:
+    extra = SETUPS[setup] if kernel == "matern32" else {}
+    cfg = BOConfig(n_init=n, n_infill=1, n_final=1, kernel=kernel, eqi_variant=variant, **extra)
     run = BORun(DEFAULT_SPACE, cfg, seed=seed)
     rng = np.random.default_rng(1000 + seed)
     for p in run.ask(n):
@@ -49,13 +55,15 @@ def main() -> None:
     ap.add_argument("--kernel", default="matern32", choices=["matern32", "sklearn_ard_matern"])
     ap.add_argument("--variant", default="picheny", choices=["picheny", "mlrmbo"])
     ap.add_argument(
-        "--gp-fits", nargs="+", default=["map", "ml"], choices=["map", "ml"],
-        help="matern32 fits to time, interleaved seed by seed in this one run (default: both)",
+        "--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS),
+        help="matern32 set-ups to time, interleaved seed by seed in this one run: map (the "
+        "default), ml (the paper's fit), map_v2 (the default fit with the infill search before "
+        "state version 3); default: all three",
     )
     args = ap.parse_args()
-    fits = args.gp_fits if args.kernel == "matern32" else ["ml"]
+    fits = args.setups if args.kernel == "matern32" else ["ml"]
     print(f"BO proposal CPU time, 9-D, kernel={args.kernel}, eqi={args.variant}, reps={args.reps}")
-    print(f"{'n':>4} {'fit':>4} {'median ms':>10} {'p90 ms':>8} {'min ms':>8} {'max ms':>8}")
+    print(f"{'n':>4} {'setup':>6} {'median ms':>10} {'p90 ms':>8} {'min ms':>8} {'max ms':>8}")
     for n in args.ns:
         ts: dict[str, list[float]] = {f: [] for f in fits}
         for s in range(args.reps):
@@ -63,7 +71,7 @@ def main() -> None:
                 ts[f].append(time_one(n, s, args.kernel, args.variant, f))
         for f in fits:
             t = np.array(ts[f])
-            print(f"{n:>4} {f:>4} {np.median(t):>10.1f} {np.percentile(t, 90):>8.1f} {t.min():>8.1f} {t.max():>8.1f}")
+            print(f"{n:>4} {f:>6} {np.median(t):>10.1f} {np.percentile(t, 90):>8.1f} {t.min():>8.1f} {t.max():>8.1f}")
 
 
 if __name__ == "__main__":

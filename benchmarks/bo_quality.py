@@ -15,12 +15,14 @@ final evaluations on its chosen point (they do not change the point), baselines 
 observed point (random search, Optuna TPE and GP samplers, 30 trials each).
 
 Methods: ``bo`` (the defaults: Picheny's EQI fed the noisy-observation sd, our Matérn-3/2
-product GP fitted by MAP with the weak priors of docs/bo.md), ``bo_mlrmbo`` (the same with
-mlrMBO's τ-for-τ² formula), ``bo_ml`` / ``bo_ml_mlrmbo`` (the paper's maximum-likelihood fit, the
-defaults before the MAP change; ``bo_ml_mlrmbo`` is the full mlrMBO setting), ``*_latent_sd``
-(EQI on the latent sd), ``bo_map_noise_prior_only`` (ablation: flat θ prior), ``bo_sklearn`` /
-``bo_sklearn_latent_sd`` (sklearn ARD Matérn kernel, its own ML fit), ``random``, ``tpe``,
-``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
+product GP fitted by MAP with the weak priors of docs/bo.md, the version-3 infill search),
+``bo_mlrmbo`` (the same with mlrMBO's τ-for-τ² formula), ``bo_sklearn`` (the same with the
+sklearn ARD Matérn kernel and its own ML fit); ``*_infill_v2`` and every other BO row use the
+infill search before version 3 (``INFILL_V2``, the settings their documented figures came
+from): ``bo_ml`` / ``bo_ml_mlrmbo`` (the paper's maximum-likelihood fit, the defaults before the
+MAP change; ``bo_ml_mlrmbo`` is the full mlrMBO setting), ``*_latent_sd`` (EQI on the latent
+sd), ``bo_map_noise_prior_only`` (ablation: flat θ prior), ``bo_sklearn_latent_sd``; then
+``random``, ``tpe``, ``optuna_gp``. Optuna is a benchmark-only extra (``pip install optuna``); missing, its methods are
 reported as skipped. Run with ``nice -n 10 python benchmarks/bo_quality.py [--quick]``;
 ``--cache benchmarks/results/bo_quality_baselines.json`` reuses the baselines' scores (they depend
 only on the seed's problem and noise stream; Optuna's GP costs ~19 CPU s per run) and
@@ -147,19 +149,32 @@ MAP = {  # the defaults since the MAP change (see docs/bo.md)
     "gp_noise_prior_loc": -3.5,
     "gp_noise_prior_scale": 1.0,
 }
+# The infill search (CMA-ES of EQI) before and since BO state version 3 (see docs/bo.md):
+# version 3 restarts only the leading lane, clips instead of resampling and stops at a 5 %
+# log-EQI plateau.
+INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
+INFILL_V3 = {"cma_restart_only_best": True, "cma_max_resampling": 0, "cma_tol_fun": 0.05}
 METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     # every BO setting is spelled out, so a method's figures do not move with the defaults
-    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP),
-    "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP),
-    "bo_ml": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **ML),
-    "bo_ml_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **ML),
-    "bo_ml_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="latent", **ML),
-    "bo_ml_mlrmbo_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="latent", **ML),
-    "bo_map_noise_prior_only": lambda p, s: run_bo(
-        p, s, eqi_variant="picheny", eqi_sd="noisy", **{**MAP, "gp_theta_prior_scale": 100.0}
+    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V3),
+    "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V3),
+    "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy", **INFILL_V3),
+    # the rows below use the infill search before version 3 (their documented figures)
+    "bo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V2),
+    "bo_mlrmbo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V2),
+    "bo_ml": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **ML, **INFILL_V2),
+    "bo_ml_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **ML, **INFILL_V2),
+    "bo_ml_latent_sd": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="latent", **ML, **INFILL_V2),
+    "bo_ml_mlrmbo_latent_sd": lambda p, s: run_bo(
+        p, s, eqi_variant="mlrmbo", eqi_sd="latent", **ML, **INFILL_V2
     ),
-    "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy"),
-    "bo_sklearn_latent_sd": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="latent"),
+    "bo_map_noise_prior_only": lambda p, s: run_bo(
+        p, s, eqi_variant="picheny", eqi_sd="noisy", **{**MAP, "gp_theta_prior_scale": 100.0}, **INFILL_V2
+    ),
+    "bo_sklearn_infill_v2": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy", **INFILL_V2),
+    "bo_sklearn_latent_sd": lambda p, s: run_bo(
+        p, s, kernel="sklearn_ard_matern", eqi_sd="latent", **INFILL_V2
+    ),
     "random": run_random,
     "tpe": lambda p, s: run_optuna(p, s, "tpe"),
     "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),

@@ -90,15 +90,23 @@ class BOConfig(BaseModel):
     cma_max_generations: int | None = Field(
         None, ge=1, description="generation cap per CMA-ES run; None = 100·d"
     )
-    cma_tol_fun: float = Field(1e-2, gt=0.0, description="stop when log-EQI improves less (10 gens)")
+    cma_tol_fun: float = Field(5e-2, gt=0.0, description="stop when log-EQI improves less (10 gens); 0.01 before state v3")
     cma_tol_x: float = Field(1e-2, gt=0.0, description="stop when the population sd (unit cube) is below")
-    cma_max_resampling: int = Field(5, ge=0, description="cmaes n_max_resampling before clipping")
+    cma_max_resampling: int = Field(
+        0, ge=0, description="cmaes n_max_resampling before clipping (0: clip at once; 5 before state v3)"
+    )
     cma_snap_bounds: float = Field(
         0.0,
         ge=0.0,
         lt=0.5,
         description="after CMA-ES, greedily move coordinates within this distance (unit cube) of a "
         "bound onto it while the criterion improves; 0 = off",
+    )
+
+    cma_restart_only_best: bool = Field(
+        True,
+        description="give the IPOP restart only to the lane holding the best value (False: every "
+        "lane within cma_tol_fun of it, the rule before BO state version 3)",
     )
 
     @model_validator(mode="after")

@@ -3,12 +3,13 @@
 As mlrMBO's ``"cmaes"`` infill optimiser (cmaesr) — first run from the best *observed* point,
 IPOP restarts that double the population and keep the last mean — with algorithms.md's changes:
 the unit cube with σ₀ = 0.25 (cmaesr: 0.5 in raw units), the box handled by ``cmaes.CMA``'s
-``bounds`` (resampling, then clipping: a sample is never outside the cube), a generation cap,
+``bounds`` (clipping, as cmaesr, after ``max_resampling`` resamples — none by default: resampling
+cost a third of the time and did not help; a sample is never outside the cube), a generation cap,
 and a few extra starts: the best points of one vectorised screen of uniform random points. Every ``CMA`` is seeded from the run's Generator.
 
 Stopping per CMA-ES run: ``CMA.should_stop()`` (checked every 5 generations), the cap, the population's sd in every coordinate
 below ``tol_x``, or the best value improving by less than ``tol_fun`` over 10 generations.
-An IPOP restart is given only to a lane (start) that holds the best value found so far, and is
+An IPOP restart is given only to the lane (start) that holds the best value found so far, and is
 skipped when a run converged to the point where its previous run ended: restarting there would
 only repeat the work ("fewer restarts when converged").
 """
@@ -28,11 +29,12 @@ class CMASettings:
     ipop_restarts: int = 1
     random_starts: int = 1
     max_generations: int | None = None  # None: 100·d
-    tol_fun: float = 1e-2  # on log EQI: 1 % of EQI
+    tol_fun: float = 5e-2  # on log EQI: 5 % of EQI
     tol_x: float = 1e-2
-    max_resampling: int = 5
+    max_resampling: int = 0  # cmaes resamples this often, then clips; 0 = clip at once
     screen_size: int = 500
     snap_bounds: float = 0.0  # > 0: greedy face search from the best point (see _snap_to_faces)
+    restart_only_best: bool = True  # False: every lane within tol_fun of the best value
 
 
 @dataclass
@@ -79,7 +81,8 @@ class _Lane:
         """Update with the generation's values; returns False when this lane has finished.
 
         A stopped run gets its IPOP restart only while the lane holds the best value found by any
-        lane (restarting a lane stuck in a worse basin rarely pays) and unless it ended within
+        lane (within ``tol_fun``, or exactly with ``restart_only_best``: restarting a lane stuck
+        in a worse basin, or a second lane level with the first, rarely pays) and unless it ended within
         0.01 (unit cube, max-norm) of where an earlier run of any lane ended (``ends``, shared).
         """
         st = self.settings
@@ -97,7 +100,8 @@ class _Lane:
         end = np.clip(self.es.mean, 0.0, 1.0)
         same = any(float(np.max(np.abs(end - e))) < 1e-2 for e in ends)
         ends.append(end)
-        leading = self.history[-1] >= global_best - self.settings.tol_fun
+        slack = 0.0 if st.restart_only_best else st.tol_fun
+        leading = self.history[-1] >= global_best - slack
         if self.restarts_left == 0 or same or not leading:
             return False
         # IPOP: double the population, keep the last mean (as cmaesr)

@@ -28,10 +28,14 @@ from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
 from shared.space import SearchSpace
 
-STATE_VERSION = 2
-# Config fields added since state version 1, with the value a version-1 run used: a restored
-# version-1 run keeps behaving as it did (the MAP fit became the default in version 2).
-_V1_CONFIG_DEFAULTS: dict[str, Any] = {"gp_fit": "ml", "cma_snap_bounds": 0.0}
+STATE_VERSION = 3
+# Config fields added since an older state version, with the value a run of that version used:
+# a restored run keeps behaving as it did (version 2 made the MAP fit the default; version 3 the
+# cheaper infill search: one IPOP restart, clipping, a 5 % plateau). A version-v state holds none of the fields added after v.
+_ADDED_CONFIG: dict[int, dict[str, Any]] = {
+    2: {"gp_fit": "ml", "cma_snap_bounds": 0.0},
+    3: {"cma_restart_only_best": False},  # and cma_max_resampling / cma_tol_fun: stored since v1
+}
 _BLAS: list[Any] = []  # lazily created threadpoolctl controller (a cache of library handles)
 
 
@@ -289,6 +293,7 @@ class BORun:
             max_resampling=c.cma_max_resampling,
             screen_size=c.cma_screen_size,
             snap_bounds=c.cma_snap_bounds,
+            restart_only_best=c.cma_restart_only_best,
         )
 
     def _infill_points(self, k: int) -> list[list[float]]:
@@ -496,19 +501,22 @@ class BORun:
     @classmethod
     def from_state(cls, state: Mapping[str, Any]) -> BORun:
         """Rebuild a run from :meth:`to_state`'s dict (e.g. after ``json.loads``)."""
-        if not isinstance(state, Mapping) or state.get("version") not in (1, STATE_VERSION):
+        if not isinstance(state, Mapping) or state.get("version") not in range(1, STATE_VERSION + 1):
             got = state.get("version") if isinstance(state, Mapping) else type(state).__name__
             raise BOError(
-                f"unsupported BO state version {got!r}; this code reads versions 1 and {STATE_VERSION}"
+                f"unsupported BO state version {got!r}; this code reads versions 1 to {STATE_VERSION}"
             )
         try:
             space = SearchSpace.from_bounds({n: (lo, hi) for n, lo, hi in state["space"]})
             cfg_doc = dict(state["config"])
-            if state["version"] == 1:
-                extra = sorted(set(cfg_doc) & set(_V1_CONFIG_DEFAULTS))
-                if extra:
-                    raise ValueError(f"a version-1 state cannot hold the config fields {extra}")
-                cfg_doc.update(_V1_CONFIG_DEFAULTS)
+            for added_in, old_values in _ADDED_CONFIG.items():
+                if state["version"] < added_in:
+                    extra = sorted(set(cfg_doc) & set(old_values))
+                    if extra:
+                        raise ValueError(
+                            f"a version-{state['version']} state cannot hold the config fields {extra}"
+                        )
+                    cfg_doc.update(old_values)
             config = BOConfig.model_validate(cfg_doc)
             run = cls.__new__(cls)
             run.space = space

@@ -88,3 +88,23 @@ def test_face_snapping_reaches_the_bounds_and_never_loses() -> None:
     snap = maximise(h, np.full(3, 0.5), np.random.default_rng(3), CMASettings(snap_bounds=0.2))
     assert snap.value >= plain.value and snap.x[0] == 1.0 and snap.x[1] == 0.0
     assert np.all((snap.x >= 0) & (snap.x <= 1))
+
+
+def test_restart_only_best_gives_the_restart_to_the_leader_only() -> None:
+    """A lane whose run converged level with the best value (within ``tol_fun``) but below it:
+    by default it gets its IPOP restart (population doubled); with ``restart_only_best`` it
+    finishes. The lane holding the best value restarts either way."""
+    from coordinator.bo.infill import _Lane
+
+    def converged_lane(only_best: bool, best_elsewhere: float) -> tuple[bool, int]:
+        st = CMASettings(ipop_restarts=1, restart_only_best=only_best)
+        lane = _Lane(np.full(3, 0.5), st, np.random.default_rng(0))
+        X = np.full((lane.es.population_size, 3), 0.5)  # sd 0 < tol_x: the run stops
+        vals = np.ones(X.shape[0])
+        go_on = lane.tell(X, vals, 100, np.random.default_rng(1), max(1.0, best_elsewhere), [])
+        return go_on, lane.es.population_size
+
+    level = 1.0 + 0.5 * CMASettings().tol_fun
+    assert converged_lane(False, level) == (True, 2 * 7)  # λ₀ = 4 + ⌊3 ln 3⌋ = 7, doubled
+    assert converged_lane(True, level)[0] is False
+    assert converged_lane(True, 1.0) == (True, 14)  # it holds the best value itself

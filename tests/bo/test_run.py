@@ -10,6 +10,7 @@ import pytest
 
 from coordinator.bo import BOConfig, BORun, Phase, Proposal
 from coordinator.bo.config import ALLOWED_TRANSITIONS
+from coordinator.bo.run import STATE_VERSION
 from shared.errors import (
     BOError,
     ConfigError,
@@ -344,13 +345,14 @@ def test_constant_objective_still_explores_and_finishes(kernel: str) -> None:
 def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
     """A state saved before the MAP default (version 1, no gp_* / cma_snap_bounds fields) is
     restored with the fit it ran with, and continues exactly like that (ML) run."""
-    cfg = BOConfig(**FAST, gp_fit="ml")
+    cfg = BOConfig(**FAST, gp_fit="ml", cma_restart_only_best=False)
     ref = BORun(SPACE3, cfg, seed=4)
     trace: list[Any] = []
     snaps: list[tuple[int, str]] = []
     _drive(ref, trace, snaps, 1)
     new_fields = {"gp_fit", "gp_theta_prior_loc", "gp_theta_prior_scale", "gp_noise_prior_loc",
-                  "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds"}
+                  "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds",
+                  "cma_restart_only_best"}
     pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
     old = json.loads(snap)
     old["version"] = 1
@@ -360,13 +362,38 @@ def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
     rest: list[Any] = []
     _drive(run, rest, None, 1)
     assert rest == trace[pos:]
-    assert run.to_state()["version"] == 2
+    assert run.to_state()["version"] == STATE_VERSION
     # the same state read as a version-2 state would silently switch to the MAP default: it
     # differs, which is why version 1 is read with its own defaults
     assert BOConfig.model_validate(old["config"]).gp_fit == "map"
     bad = {**old, "config": {**old["config"], "gp_fit": "map"}}
     with pytest.raises(BOError, match="version-1"):
         BORun.from_state(bad)
+
+
+def test_version_2_state_keeps_its_infill_search() -> None:
+    """A state saved before version 3 (no cma_restart_only_best; cma_max_resampling and
+    cma_tol_fun stored with the old defaults 5 and 0.01) continues with the infill search it ran
+    with, exactly like that run."""
+    cfg = BOConfig(**FAST, cma_restart_only_best=False, cma_max_resampling=5, cma_tol_fun=0.01)
+    ref = BORun(SPACE3, cfg, seed=6)
+    trace: list[Any] = []
+    snaps: list[tuple[int, str]] = []
+    _drive(ref, trace, snaps, 1)
+    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
+    old = json.loads(snap)
+    old["version"] = 2
+    del old["config"]["cma_restart_only_best"]
+    run = BORun.from_state(old)
+    assert run.config.cma_restart_only_best is False
+    assert (run.config.cma_max_resampling, run.config.cma_tol_fun) == (5, 0.01)
+    rest: list[Any] = []
+    _drive(run, rest, None, 1)
+    assert rest == trace[pos:]
+    # read with today's default instead, the same state would restart differently
+    assert BOConfig.model_validate(old["config"]).cma_restart_only_best is True
+    with pytest.raises(BOError, match="version-2"):
+        BORun.from_state({**old, "config": {**old["config"], "cma_restart_only_best": True}})
 
 
 def test_map_default_differs_from_ml_and_is_recorded() -> None:
