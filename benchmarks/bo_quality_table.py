@@ -4,6 +4,8 @@
 one row per method, mean ± standard error / median / worst of the true score per family and
 over all families. Methods found in several files are taken from the first; cached baselines
 (random, tpe, optuna_gp) fill in methods that no file holds, for the seeds ``A..B``.
+``--paired A B`` (repeatable) adds the paired difference A − B (same problem and noise stream
+per run): mean ± standard error and how many runs A did better, per family and over all.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ def main() -> None:
     ap.add_argument("results", type=Path, nargs="*")
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--seeds", default=None, help="A-B: the seeds to take from the cache")
+    ap.add_argument("--paired", nargs=2, action="append", default=[], metavar=("A", "B"))
     args = ap.parse_args()
     rows: dict[str, dict[str, list[float]]] = {}
     n_seeds: dict[str, int] = {}
@@ -55,6 +58,14 @@ def main() -> None:
         cells = [cell(np.array(per[f])) if f in per else "–" for f in fams]
         allv = np.concatenate([np.array(per[f]) for f in fams if f in per])
         print(f"| `{m}` | {n_seeds[m]} | " + " | ".join(cells) + f" | {cell(allv)} |")
+    for a, b in args.paired:
+        parts = []
+        for f in fams + ["all"]:
+            fs = fams if f == "all" else [f]
+            d = np.concatenate([np.array(rows[a][g]) - np.array(rows[b][g]) for g in fs])
+            se = d.std(ddof=1) / np.sqrt(d.size)
+            parts.append(f"{f} {d.mean():+.1f} ± {se:.1f} ({int(np.sum(d > 0))}/{d.size} better)")
+        print(f"\n`{a}` − `{b}`: " + "; ".join(parts))
 
 
 if __name__ == "__main__":
