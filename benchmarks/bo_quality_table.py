@@ -4,7 +4,8 @@
 one row per method, mean ± standard error / median / worst of the true score per family and
 over all families. Methods found in several files are taken from the first; cached baselines
 (random, tpe, optuna_gp) fill in methods that no file holds, for the seeds ``A..B``.
-``--paired A B`` (repeatable) adds the paired difference A − B (same problem and noise stream
+``--pool``: a method found in several files (disjoint seed ranges) is concatenated over them
+instead (pooled seeds). ``--paired A B`` (repeatable) adds the paired difference A − B (same problem and noise stream
 per run): mean ± standard error and how many runs A did better, per family and over all.
 """
 
@@ -29,6 +30,7 @@ def main() -> None:
     ap.add_argument("results", type=Path, nargs="*")
     ap.add_argument("--cache", type=Path, default=None)
     ap.add_argument("--seeds", default=None, help="A-B: the seeds to take from the cache")
+    ap.add_argument("--pool", action="store_true", help="concatenate a method over the files")
     ap.add_argument("--paired", nargs=2, action="append", default=[], metavar=("A", "B"))
     args = ap.parse_args()
     rows: dict[str, dict[str, list[float]]] = {}
@@ -37,6 +39,11 @@ def main() -> None:
         doc = json.loads(path.read_text())
         for fam, per in doc["results"].items():
             for m, vals in per.items():
+                if args.pool and m in rows and fam in rows[m]:
+                    rows[m][fam] += list(vals)
+                    if fam == FAMILIES[0]:
+                        n_seeds[m] += len(doc["seeds"])
+                    continue
                 if m in rows and fam in rows[m] and path != args.results[0]:
                     continue
                 rows.setdefault(m, {})[fam] = list(vals)
