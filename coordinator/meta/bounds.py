@@ -31,6 +31,7 @@ Pure numpy/scipy; the ``*_for_object`` helpers read the inputs from a ``memory.M
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Literal
@@ -93,9 +94,13 @@ class BoundExtension(BaseModel):
 
 
 class ParamReduction(BaseModel):
-    """What the reducer computed and decided for one parameter (bounds in raw units)."""
+    """What the reducer computed and decided for one parameter (bounds in raw units).
 
-    model_config = ConfigDict(frozen=True)
+    ``dvdm_statistic`` is +inf when best points tie (a zero spacing) and ``wilcoxon_statistic``
+    NaN when every best point sits at 0.5; in the JSON provenance they are the strings
+    ``"Infinity"`` / ``"NaN"`` (JSON has no such numbers)."""
+
+    model_config = ConfigDict(frozen=True, ser_json_inf_nan="strings")
 
     name: str
     old: tuple[float, float]
@@ -148,7 +153,7 @@ class BoundsReduction(BaseModel):
             "method": self.method,
             "thresholds": self.thresholds,
             "code_version": self.code_version,
-            "params": [p.model_dump(mode="json") for p in self.params],
+            "params": [json.loads(p.model_dump_json()) for p in self.params],
         }
 
     def to_record(self, object_name: str | None = None) -> ReducedBoundsRecord:

@@ -194,6 +194,31 @@ def test_reduce_from_memory_and_store_with_provenance(tmp_path: Path) -> None:
         assert m.latest_reduced_bounds("target", method="bbox").n_total == 6
 
 
+def test_tied_best_points_are_stored_with_json_safe_provenance(tmp_path: Path) -> None:
+    """Best points piled on a bound (BO clips CMA-ES samples onto the box, so exact ties are
+    common) give DvdM's H = +inf (p = 0, non-uniform) and, when all sit at 0.5, a NaN Wilcoxon
+    statistic: the decision stands and the provenance stores them as strings (a regression:
+    storing once failed with "Out of range float values are not JSON compliant")."""
+    rng = np.random.default_rng(5)
+    u = rng.random((40, 9))
+    scores = rng.random(40)
+    best = np.argsort(-scores, kind="stable")[:14]
+    u[best, 0] = 1.0  # p1: every best point on the upper bound
+    u[best, 1] = 0.5  # p2: every best point exactly in the middle
+    r = reduce_bounds(u, scores, rng=0, source_object="src")
+    p1, p2 = r.params[0], r.params[1]
+    assert p1.dvdm_statistic == math.inf and p1.p_dvdm == 0.0 and p1.decision == "degenerate-kept"
+    assert math.isnan(p2.wilcoxon_statistic) and p2.decision == "degenerate-kept"
+    prov = r.provenance()
+    assert prov["params"][0]["dvdm_statistic"] == "Infinity"
+    assert prov["params"][1]["wilcoxon_statistic"] == "NaN"
+    json.dumps(prov, allow_nan=False)
+    with MemoryStore.open(tmp_path / "m.duckdb") as m:
+        m.put_reduced_bounds(r.to_record())
+        got = m.latest_reduced_bounds("src")
+        assert got.provenance == prov and got.bounds == r.space.bounds()
+
+
 def test_from_memory_errors(tmp_path: Path) -> None:
     with MemoryStore.open(tmp_path / "m.duckdb") as m:
         with pytest.raises(InsufficientDataError, match="no scored search iterations.*at least 12"):
