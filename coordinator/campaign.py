@@ -339,6 +339,32 @@ def check_bo(campaign: Campaign, where: str = "campaign") -> None:
         raise ConfigError(f"{where}: invalid campaign:\n  bo: {e}") from e
 
 
+def stored_form(campaign: Campaign) -> dict[str, Any]:
+    """The campaign as the coordinator stores it: the fields the file set, plus every simulator
+    setting and every BO setting (defaults resolved, the budget excepted) pinned explicitly, so
+    that a coordinator of a later version resuming it keeps the settings its first evaluations
+    ran with instead of switching to new defaults halfway (scores of different settings never
+    mix). Read back with :func:`from_stored_form`."""
+    from coordinator.bo import BOConfig
+
+    doc = campaign.model_dump(mode="json", exclude_unset=True)
+    doc["sim"] = campaign.sim.model_dump(mode="json", exclude={"attempts"})
+    budget = set(campaign.budget.model_dump())
+    full = BOConfig(**{**campaign.bo, **campaign.budget.model_dump()}).model_dump(mode="json")
+    doc["bo"] = {k: v for k, v in full.items() if k not in budget}
+    return doc
+
+
+def from_stored_form(doc: dict[str, Any]) -> Campaign:
+    """A stored campaign (:func:`stored_form`). Simulator settings missing from it were stored
+    before they existed and take their old values (``SimSettings.from_stored``); a campaign
+    stored before BO settings were pinned runs its unstarted runs with today's BO defaults."""
+    doc = dict(doc)
+    sim = dict(doc.get("sim", {}))
+    doc["sim"] = SimSettings.from_stored(sim).model_dump(mode="json", exclude=set() if "attempts" in sim else {"attempts"})
+    return Campaign.model_validate(doc)
+
+
 def format_validation_error(e: ValidationError) -> str:
     """One line per error: ``  budget.n_init: Input should be greater than or equal to 2 (got 1)``."""
     lines = []

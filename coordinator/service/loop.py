@@ -36,7 +36,7 @@ from concurrent.futures import wait as futures_wait
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-from coordinator.campaign import Campaign, RunSpec, check_bo, expand_runs, parse_campaign
+from coordinator.campaign import Campaign, RunSpec, check_bo, expand_runs, from_stored_form, parse_campaign, stored_form
 from coordinator.runmachine import (
     Ask,
     AskFailed,
@@ -452,6 +452,9 @@ class Coordinator:
         where = filename or "campaign"
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
         check_bo(campaign, where)
+        # run what is stored (every setting pinned), so a resumed campaign is the same campaign
+        stored = stored_form(campaign)
+        campaign = from_stored_form(stored)
         cid = f"{_slug(campaign.name)}-{secrets.token_hex(3)}"
         created = self.clock()
         self.store.put_campaign(
@@ -460,7 +463,7 @@ class Coordinator:
                 name=campaign.name,
                 status="queued",
                 priority=campaign.priority,
-                config={"campaign": campaign.model_dump(mode="json", exclude_unset=True), "text": text, "format": fmt},
+                config={"campaign": stored, "text": text, "format": fmt},
                 created_at=naive_utc(created),
             )
         )
@@ -523,7 +526,7 @@ class Coordinator:
             if rec.status in ("done", "cancelled"):
                 continue
             try:
-                campaign = Campaign.model_validate(rec.config["campaign"])
+                campaign = from_stored_form(rec.config["campaign"])
             except Exception as e:  # noqa: BLE001 - one unreadable campaign must not stop the others
                 log.error("campaign %s cannot be resumed: %s", rec.campaign_id, e)
                 self.note_error(f"campaign {rec.campaign_id} cannot be resumed: {e}")

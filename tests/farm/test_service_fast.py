@@ -281,3 +281,42 @@ def test_status_of_a_campaign_finished_before_a_restart(tmp_path):
         (r.run_id, r.state, r.iteration, r.best, r.final_mean) for r in live.runs
     ]
     assert abs(old.created_at - live.created_at) < 1.0
+
+
+def test_campaigns_are_stored_with_every_setting_pinned(tmp_path):
+    """A queued campaign stores every simulator and BO setting (defaults resolved), and runs
+    exactly what it stored; one stored by an older coordinator (only the fields its file set)
+    resumes with the simulator settings of that time, not today's defaults, so its scores never
+    mix two settings."""
+    from coordinator.bo import BOConfig
+    from coordinator.campaign import Campaign, parse_campaign
+    from memory.records import CampaignRecord
+    from shared.evaluation import SimSettings
+
+    c, disp, _ = make_coord(tmp_path)
+    cid, _ = c.submit(CAMPAIGN)
+    doc = c.store.get_campaign(cid).config["campaign"]
+    assert set(doc["sim"]) == set(SimSettings.model_fields) - {"attempts"}
+    assert set(doc["bo"]) == set(BOConfig.model_fields) - {"n_init", "n_infill", "n_final"}
+    assert doc["bo"]["cma_restart_only_best"] is True and doc["sim"]["resettle_max_s"] == SimSettings().resettle_max_s
+    spec = next(m.spec for m in c.machines.values())
+    assert spec.settings == SimSettings(attempts=15)
+    assert BOConfig(**{**spec.bo, **spec.budget.model_dump()}) == BOConfig(**spec.budget.model_dump())
+    c.close()
+    c.store.close()
+
+    # an older coordinator stored only what the file set
+    old = parse_campaign("name: old\nobjects: [obj_a]\nbudget: {n_init: 3, n_infill: 2, n_final: 2}\n", "yaml")
+    store = MemoryStore.open(tmp_path / "m.duckdb")
+    store.put_campaign(CampaignRecord(
+        campaign_id="old-000001", name="old", status="queued", priority=0,
+        config={"campaign": old.model_dump(mode="json", exclude_unset=True), "text": "", "format": "yaml"},
+    ))
+    store.close()
+    c2, _, _ = make_coord(tmp_path)
+    assert c2.resume() == 2
+    spec = c2.machines["old-000001/r000"].spec
+    assert spec.settings == SimSettings.legacy(attempts=15)
+    assert spec.settings.fingerprint() == SimSettings.legacy().fingerprint() != SimSettings().fingerprint()
+    assert isinstance(c2.campaigns["old-000001"].campaign, Campaign)
+    c2.close()
