@@ -244,29 +244,11 @@ def test_full_size_evaluation_on_catalogue_objects(tmp_path: Path) -> None:
 
 def test_bit_identical_across_processes(box: tuple[ObjectSpec, Path]) -> None:
     """Workers are separate processes: a fresh interpreter (other hash seed) gives the same result."""
-    import json
-    import os
-    import subprocess
-    import sys
+    from tests.worker.sim.fresh_process import evaluate_elsewhere
 
     spec, path = box
-    code = (
-        "import json, sys\n"
-        "from pathlib import Path\n"
-        "from shared.evaluation import EvalRequest\n"
-        "from shared.objects import ObjectSpec\n"
-        "from worker.sim import evaluate\n"
-        "spec = ObjectSpec.model_validate_json(sys.argv[1]); req = EvalRequest.model_validate_json(sys.argv[2])\n"
-        "o = evaluate(req, spec, Path(sys.argv[3]))\n"
-        "print(json.dumps([o.score, [(a.status.value, a.reason, a.sim_time_s) for a in o.attempts]]))\n"
-    )
     req = _req(spec, GOOD, seed=21)
-    env = {**os.environ, "PYTHONHASHSEED": "12345"}
-    root = Path(__file__).resolve().parents[3]
-    res = subprocess.run([sys.executable, "-c", code, spec.model_dump_json(), req.model_dump_json(), str(path)],
-                         capture_output=True, text=True, timeout=300, env=env, cwd=root)
-    assert res.returncode == 0, res.stderr
-    there = json.loads(res.stdout.strip().splitlines()[-1])
+    there = evaluate_elsewhere(spec, req, path, "12345")
     here = evaluate(req, spec, path)
     assert there[0] == here.score
     assert [tuple(x) for x in there[1]] == [(a.status.value, a.reason, a.sim_time_s) for a in here.attempts]

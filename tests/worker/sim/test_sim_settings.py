@@ -6,9 +6,6 @@ deterministic when on. (That the old values reproduce the old scores bit for bit
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -154,6 +151,7 @@ def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None
     """Every new mechanism on (a multi-piece object cut by a vertex budget, frequent rest checks,
     the short re-settle, and early freezing too): a fresh interpreter gives the same outcome."""
     from shared.objects import ObjectSpec
+    from tests.worker.sim.fresh_process import evaluate_elsewhere
     from worker.sim.assets import sha256_file
 
     mesh = _dumbbell(tmp_path)
@@ -161,22 +159,7 @@ def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None
     settings = SimSettings(attempts=4, n_instances=5, hull_vertex_budget=32, freeze_when_clear=True)  # 16 per piece
     params = {**DEFAULT_POINT, "p3": 50.0, "p4": 12.0, "p7": 250.0}
     req = EvalRequest(object_name=spec.name, params=params, seed=4, settings=settings)
-    code = (
-        "import json, sys\n"
-        "from pathlib import Path\n"
-        "from shared.evaluation import EvalRequest\n"
-        "from shared.objects import ObjectSpec\n"
-        "from worker.sim import evaluate\n"
-        "spec = ObjectSpec.model_validate_json(sys.argv[1]); req = EvalRequest.model_validate_json(sys.argv[2])\n"
-        "o = evaluate(req, spec, Path(sys.argv[3]))\n"
-        "print(json.dumps([o.score, [(a.status.value, a.reason, a.sim_time_s) for a in o.attempts]]))\n"
-    )
-    env = {**os.environ, "PYTHONHASHSEED": "999"}
-    root = Path(__file__).resolve().parents[3]
-    res = subprocess.run([sys.executable, "-c", code, spec.model_dump_json(), req.model_dump_json(), str(mesh)],
-                         capture_output=True, text=True, timeout=300, env=env, cwd=root)
-    assert res.returncode == 0, res.stderr
-    there = json.loads(res.stdout.strip().splitlines()[-1])
+    there = evaluate_elsewhere(spec, req, mesh, "999")
     here = evaluate(req, spec, mesh)
     assert here.status is EvalStatus.OK and here.settings_fingerprint == req.settings.fingerprint()
     assert "delivered" in {a.status.value for a in here.attempts}  # grasps ran: lift, freeze, re-settle
