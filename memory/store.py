@@ -675,6 +675,16 @@ class MemoryStore:
         rows = self._rows("SELECT * FROM run_results WHERE run_id = ?", [run_id])
         return self._run_result(rows[0]) if rows else None
 
+    def runs_with_other_settings(self, fingerprint: str) -> set[str]:
+        """Run ids with at least one evaluation recorded under simulator settings other than
+        ``fingerprint`` (``SimSettings.fingerprint()``); evaluations without a fingerprint are
+        not counted against a run. Meta-learning leaves these runs out for a target measured
+        under ``fingerprint``: scores of two settings sit at different levels."""
+        rows = self._rows(
+            "SELECT DISTINCT run_id FROM episodic WHERE sim_fingerprint IS NOT NULL AND sim_fingerprint <> ?",
+            [fingerprint])
+        return {r["run_id"] for r in rows}
+
     def run_results(self, object_name: str | None = None) -> list[RunResultRecord]:
         where, params = ("WHERE object_name = ?", [object_name]) if object_name else ("", [])
         return [self._run_result(r) for r in self._rows(f"SELECT * FROM run_results {where} ORDER BY run_id", params)]

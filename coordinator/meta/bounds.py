@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
@@ -544,15 +544,17 @@ def bounding_box_for_objects(
     space: SearchSpace = DEFAULT_SPACE,
     *,
     per_run: int = 1,
+    exclude_runs: Collection[str] = (),
     **kwargs: Any,
 ) -> BoundingBox:
     """:func:`bounding_box` over the ``per_run`` best search iterations of every run of ``objects``
-    (e.g. the k most similar objects), read from the memory."""
+    (e.g. the k most similar objects) but ``exclude_runs``, read from the memory."""
     pts: list[list[float]] = []
     for name in objects:
         by_run: dict[str, list[Any]] = {}
         for it in store.search_iterations(name):
-            by_run.setdefault(it.run_id, []).append(it)
+            if it.run_id not in exclude_runs:
+                by_run.setdefault(it.run_id, []).append(it)
         for its in by_run.values():
             its.sort(key=lambda it: -it.score)  # stable: ties keep iteration order
             pts.extend([it.params[n] for n in space.names] for it in its[:per_run])

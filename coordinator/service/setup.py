@@ -14,6 +14,8 @@ PointNet and compute shape features: seconds). The loop's side is two calls:
 
 from __future__ import annotations
 
+import copy
+
 import logging
 import threading
 from collections.abc import Callable
@@ -38,7 +40,9 @@ class MetaLearner(Protocol):
     """Meta-learning the set-up of a run needs (runs on the set-up executor). Optional methods,
     used when present (:class:`MemoryMetaLearner` has them): ``nearest(target, candidates, k)``,
     ``source_bounds(source, method) -> BoundsChoice``, ``bounding_box(sources, margin)``,
-    ``update_object(name)``; see :mod:`coordinator.meta.conditions`."""
+    ``update_object(name)``, ``scoped(fingerprint)`` (the learner for a run under those simulator
+    settings, with ``exclude_runs``: the source runs it leaves out); see
+    :mod:`coordinator.meta.conditions`."""
 
     def most_similar(self, target: str, candidates: list[str]) -> tuple[str, float | None]: ...
     def reduced_bounds(self, source: str, seed: int) -> Bounds: ...
@@ -97,7 +101,12 @@ def set_up_run(spec: RunSpec, store: MemoryStore, meta: MetaLearner, bo_factory:
     from coordinator.meta.conditions import plan_setup
 
     try:
-        candidates = sorted({r.object_name for r in store.run_results()}) if spec.condition.needs_source else []
+        candidates: list[str] = []
+        if spec.condition.needs_source:
+            if hasattr(meta, "scoped"):  # learn only from runs measured under this run's settings
+                meta = meta.scoped(spec.settings.fingerprint())
+            other = getattr(meta, "exclude_runs", frozenset())
+            candidates = sorted({r.object_name for r in store.run_results() if r.run_id not in other})
         setup = plan_setup(spec, candidates, meta)
         bo = bo_factory(spec, setup.space(DEFAULT_SPACE), list(setup.seed_points) or None)
         return SetupResult(spec.run_id, bo, setup.source, setup.distance, setup.bounds, setup=setup)
@@ -133,6 +142,18 @@ class MemoryMetaLearner:
         self.resolver = resolver
         self._model = model
         self._lock = threading.Lock()
+        #: runs this learner leaves out (measured under other simulator settings; see scoped)
+        self.exclude_runs: frozenset[str] = frozenset()
+
+    def scoped(self, fingerprint: str) -> MemoryMetaLearner:
+        """This learner for a target measured under simulator settings ``fingerprint``: every
+        source run with evaluations under other settings is left out (another score level)."""
+        view = copy.copy(self)
+        view.exclude_runs = frozenset(self.store.runs_with_other_settings(fingerprint))
+        return view
+
+    def _runs(self, name: str) -> list[Any]:
+        return [r for r in self.store.list_runs(object_name=name) if r.run_id not in self.exclude_runs]
 
     def _feature(self, model: Any, name: str) -> Any:
         import numpy as np
@@ -188,9 +209,10 @@ class MemoryMetaLearner:
         from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object, reduce_bounds_per_run_for_object
         from coordinator.meta.conditions import BoundsChoice, choose_source_runs, reduction_seed
 
-        runs = choose_source_runs(self.store.list_runs(object_name=source), prefer_default=method != "extension")
+        runs = choose_source_runs(self._runs(source), prefer_default=method != "extension")
         if not runs:
-            raise MetaLearningError(f"known object {source!r} has no finished run to reduce bounds from")
+            raise MetaLearningError(f"known object {source!r} has no finished run to reduce bounds from"
+                                    + self._excluded_note(source))
         stored = self.store.latest_reduced_bounds(source, method)
         if stored is not None and sorted(stored.source_runs) == runs:
             return BoundsChoice(
@@ -221,8 +243,10 @@ class MemoryMetaLearner:
         from coordinator.meta.bounds import bounding_box_for_objects
         from coordinator.meta.conditions import BoundsChoice
 
-        box = bounding_box_for_objects(self.store, sources, DEFAULT_SPACE, margin=margin)
-        runs = sorted({it.run_id for name in sources for it in self.store.search_iterations(name)})
+        if self.exclude_runs and not any(r.run_id not in self.exclude_runs for n in sources for r in self.store.list_runs(object_name=n)):
+            raise MetaLearningError(f"the objects {list(sources)} have no run" + self._excluded_note(sources[0]))
+        box = bounding_box_for_objects(self.store, sources, DEFAULT_SPACE, margin=margin, exclude_runs=self.exclude_runs)
+        runs = sorted({it.run_id for name in sources for it in self.store.search_iterations(name)} - self.exclude_runs)
         return BoundsChoice(
             bounds=dict(box.space.bounds()), method="bbox", source_runs=tuple(runs), n_total=box.n_points,
             n_best=box.n_points, provenance={"source_objects": list(box.source_objects), "margin": box.margin,
@@ -245,9 +269,17 @@ class MemoryMetaLearner:
                  "unchanged" if choice.reused else "recomputed")
         return choice
 
+    def _excluded_note(self, name: str) -> str:
+        n = sum(1 for r in self.store.list_runs(object_name=name) if r.run_id in self.exclude_runs)
+        if not n:
+            return ""
+        return (f" under this campaign's simulator settings ({n} of its runs used other settings and are "
+                "left out: give the campaign those runs' `sim:` settings, or run the known object again)")
+
     def seed_points(self, source: str, k: int) -> list[dict[str, float]]:
         """The best parameters of ``source``'s ``k`` best finished runs (by final mean)."""
-        results = sorted(self.store.run_results(source), key=lambda r: (-r.final_mean, r.run_id))
+        results = sorted((r for r in self.store.run_results(source) if r.run_id not in self.exclude_runs),
+                         key=lambda r: (-r.final_mean, r.run_id))
         if not results:
-            raise MetaLearningError(f"known object {source!r} has no finished run to seed from")
+            raise MetaLearningError(f"known object {source!r} has no finished run to seed from" + self._excluded_note(source))
         return [dict(r.best_params) for r in results[:k]]

@@ -370,3 +370,38 @@ def test_consensus_with_too_few_iterations_per_run_aborts_the_run_with_the_reaso
     finally:
         c.close()
         c.store.close()
+
+
+LEGACY_SIM = "sim: {resettle_max_s: 0.6, settle_check_steps: 6, freeze_when_clear: false, hull_vertex_budget: null}\n"
+
+
+def test_meta_learning_only_learns_from_runs_under_the_same_simulator_settings(tmp_path):
+    """A known object optimised under the old simulator default cannot feed a target measured
+    under the new one (another score level): the set-up fails saying so; under the old settings
+    the same target learns from those runs."""
+    from shared.evaluation import SimSettings
+
+    disp = SmoothDispatcher(slots=3)
+    c = make(tmp_path / "m.duckdb", disp)
+    try:
+        base = "budget: {n_init: 6, n_infill: 2, n_final: 1}\n"
+        src, _ = c.submit("name: source\nobjects: [elbow_small]\nruns: 2\nseed: 3\n" + base + LEGACY_SIM)
+        run_until_idle(c, disp)
+        old_runs = sorted(r.run_id for r in c.store.list_runs(campaign_id=src))
+        assert c.store.runs_with_other_settings(SimSettings().fingerprint()) == set(old_runs)
+        assert c.store.runs_with_other_settings(SimSettings.legacy().fingerprint()) == set()
+        target = "objects: [elbow_large]\nconditions: [bounds, box, seed]\nsource: {elbow_large: elbow_small}\nseed: 4\n" + base
+        new, _ = c.submit("name: new settings\n" + target)
+        run_until_idle(c, disp)
+        runs = c.store.list_runs(campaign_id=new)
+        assert {r.status for r in runs} == {"aborted"}
+        assert all("other settings" in (r.status_reason or "") for r in runs), [r.status_reason for r in runs]
+        old, _ = c.submit("name: old settings\n" + target + LEGACY_SIM)
+        run_until_idle(c, disp)
+        runs = {r.condition: r for r in c.store.list_runs(campaign_id=old)}
+        assert {r.status for r in runs.values()} == {"done"}
+        assert runs["bounds"].bounds is not None and runs["bounds"].similar_object == "elbow_small"
+        setup = runs["bounds"].setup
+        assert sorted(setup["bounds_source_runs"]) == old_runs
+    finally:
+        c.close()
