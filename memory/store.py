@@ -675,15 +675,15 @@ class MemoryStore:
         rows = self._rows("SELECT * FROM run_results WHERE run_id = ?", [run_id])
         return self._run_result(rows[0]) if rows else None
 
-    def runs_with_other_settings(self, fingerprint: str) -> set[str]:
-        """Run ids with at least one evaluation recorded under simulator settings other than
-        ``fingerprint`` (``SimSettings.fingerprint()``); evaluations without a fingerprint are
-        not counted against a run. Meta-learning leaves these runs out for a target measured
-        under ``fingerprint``: scores of two settings sit at different levels."""
-        rows = self._rows(
-            "SELECT DISTINCT run_id FROM episodic WHERE sim_fingerprint IS NOT NULL AND sim_fingerprint <> ?",
-            [fingerprint])
-        return {r["run_id"] for r in rows}
+    def runs_with_other_settings(self, settings: SimSettings) -> set[str]:
+        """Run ids with at least one evaluation recorded under simulator settings of another
+        score level than ``settings`` (``SimSettings.level_fingerprint``: attempts and the time
+        limit do not count); evaluations stored without settings are not counted against a run.
+        Meta-learning leaves these runs out for a target measured under ``settings``."""
+        want = settings.level_fingerprint()
+        rows = self._rows("SELECT DISTINCT run_id, sim_settings FROM episodic WHERE sim_settings IS NOT NULL")
+        return {r["run_id"] for r in rows
+                if SimSettings.from_stored(json.loads(r["sim_settings"])).level_fingerprint() != want}
 
     def run_results(self, object_name: str | None = None) -> list[RunResultRecord]:
         where, params = ("WHERE object_name = ?", [object_name]) if object_name else ("", [])

@@ -77,6 +77,12 @@ class SimSettings(BaseModel):
         before it existed, so it takes its old value (:data:`LEGACY_VALUES`), not today's default."""
         return cls(**{**LEGACY_VALUES, **data})
 
+    def level_fingerprint(self) -> str:
+        """:meth:`fingerprint` of the settings that shape the score *level*: all but
+        ``attempts`` (more attempts: less noise, the same expected score) and ``time_limit_s``.
+        Meta-learning only learns from runs whose level fingerprint equals the target's."""
+        return self.model_copy(update={"attempts": 15, "time_limit_s": 120.0}).fingerprint()
+
     def fingerprint(self) -> str:
         """Short stable hash of every setting, stored with each result. A field of
         :data:`LEGACY_VALUES` at its old value is left out of the hash, so settings that behave

@@ -15,7 +15,6 @@ PointNet and compute shape features: seconds). The loop's side is two calls:
 from __future__ import annotations
 
 import copy
-
 import logging
 import threading
 from collections.abc import Callable
@@ -26,6 +25,7 @@ from coordinator.campaign import RunSpec
 from coordinator.runmachine import BOEngine
 from coordinator.service.objects import ObjectResolver, remember_objects
 from shared.errors import BofarmError, MetaLearningError
+from shared.evaluation import SimSettings
 from shared.space import DEFAULT_SPACE, SearchSpace
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -40,7 +40,7 @@ class MetaLearner(Protocol):
     """Meta-learning the set-up of a run needs (runs on the set-up executor). Optional methods,
     used when present (:class:`MemoryMetaLearner` has them): ``nearest(target, candidates, k)``,
     ``source_bounds(source, method) -> BoundsChoice``, ``bounding_box(sources, margin)``,
-    ``update_object(name)``, ``scoped(fingerprint)`` (the learner for a run under those simulator
+    ``update_object(name)``, ``scoped(settings)`` (the learner for a run under those simulator
     settings, with ``exclude_runs``: the source runs it leaves out); see
     :mod:`coordinator.meta.conditions`."""
 
@@ -104,7 +104,7 @@ def set_up_run(spec: RunSpec, store: MemoryStore, meta: MetaLearner, bo_factory:
         candidates: list[str] = []
         if spec.condition.needs_source:
             if hasattr(meta, "scoped"):  # learn only from runs measured under this run's settings
-                meta = meta.scoped(spec.settings.fingerprint())
+                meta = meta.scoped(spec.settings)
             other = getattr(meta, "exclude_runs", frozenset())
             candidates = sorted({r.object_name for r in store.run_results() if r.run_id not in other})
         setup = plan_setup(spec, candidates, meta)
@@ -145,11 +145,12 @@ class MemoryMetaLearner:
         #: runs this learner leaves out (measured under other simulator settings; see scoped)
         self.exclude_runs: frozenset[str] = frozenset()
 
-    def scoped(self, fingerprint: str) -> MemoryMetaLearner:
-        """This learner for a target measured under simulator settings ``fingerprint``: every
-        source run with evaluations under other settings is left out (another score level)."""
+    def scoped(self, settings: SimSettings) -> MemoryMetaLearner:
+        """This learner for a target measured under simulator ``settings``: every source run with
+        evaluations under settings of another score level is left out
+        (``MemoryStore.runs_with_other_settings``)."""
         view = copy.copy(self)
-        view.exclude_runs = frozenset(self.store.runs_with_other_settings(fingerprint))
+        view.exclude_runs = frozenset(self.store.runs_with_other_settings(settings))
         return view
 
     def _runs(self, name: str) -> list[Any]:

@@ -388,8 +388,10 @@ def test_meta_learning_only_learns_from_runs_under_the_same_simulator_settings(t
         src, _ = c.submit("name: source\nobjects: [elbow_small]\nruns: 2\nseed: 3\n" + base + LEGACY_SIM)
         run_until_idle(c, disp)
         old_runs = sorted(r.run_id for r in c.store.list_runs(campaign_id=src))
-        assert c.store.runs_with_other_settings(SimSettings().fingerprint()) == set(old_runs)
-        assert c.store.runs_with_other_settings(SimSettings.legacy().fingerprint()) == set()
+        assert c.store.runs_with_other_settings(SimSettings()) == set(old_runs)
+        assert c.store.runs_with_other_settings(SimSettings.legacy()) == set()
+        # attempts and the time limit do not change the score level
+        assert c.store.runs_with_other_settings(SimSettings.legacy(attempts=6, time_limit_s=30.0)) == set()
         target = "objects: [elbow_large]\nconditions: [bounds, box, seed]\nsource: {elbow_large: elbow_small}\nseed: 4\n" + base
         new, _ = c.submit("name: new settings\n" + target)
         run_until_idle(c, disp)
