@@ -209,13 +209,16 @@ def _slot_pids(worker_pid: int) -> list[int]:
 def test_killed_idle_slot_is_restarted_and_its_job_handed_back_meanwhile(farm: Farm) -> None:
     """Each slot process answers its own jobs; while one is down (killed here) the parent's
     fallback queryable hands its jobs back (no failed attempt) and the slot comes back."""
-    p = farm.start_worker("w0", 1)
+    mark = farm.tmp / "slow-start"
+    p = farm.start_worker("w0", 1, "python:tests.worker.slow_start_plugin:score",
+                          env={"BOFARM_TEST_SLOW_START_FILE": str(mark)})
     farm.wait_joined("w0")
     farm.dispatcher.submit(make_job(0))
     farm.events_until(n_done(1), timeout=15)
     (slot_pid,) = _slot_pids(p.pid)
+    mark.touch()  # the restarted slot takes >= 2 s to be ready: the window stays open
     os.kill(slot_pid, signal.SIGKILL)
-    time.sleep(0.3)  # the router has seen the slot's session close; the restart takes longer
+    time.sleep(0.3)  # the router has seen the slot's session close
     farm.dispatcher.submit(make_job(1))
     farm.events_until(n_done(2), timeout=30)
     assert not of(farm.seen, JobFailed)
