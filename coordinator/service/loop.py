@@ -81,6 +81,7 @@ from shared.protocol import Message
 
 if TYPE_CHECKING:  # pragma: no cover
     from memory import MemoryStore
+    from shared.evaluation import SimSettings
 
 log = logging.getLogger(__name__)
 
@@ -378,10 +379,10 @@ class Coordinator:
         """On the set-up executor: :func:`~coordinator.service.setup.set_up_run`, result to the inbox."""
         self.inbox.put(set_up_run(spec, self.store, self.meta, self.bo_factory))
 
-    def _update_memory(self, object_name: str) -> None:
+    def _update_memory(self, object_name: str, settings: SimSettings | None = None) -> None:
         """On the set-up executor (before any set-up queued after it): the developmental memory
         update of an object whose runs completed."""
-        err = update_object_memory(self.meta, object_name)
+        err = update_object_memory(self.meta, object_name, settings)
         if err is not None:
             self.note_error(err)
 
@@ -414,7 +415,7 @@ class Coordinator:
         if all(r.state.is_finished() for r in same) and any(r.state is RunState.DONE for r in same):
             # developmental memory: queued on the set-up executor before the set-ups that the
             # SourcesDone below starts, so those see the object's updated procedural memory
-            self._updates.append(self._setup_executor.submit(self._update_memory, m.spec.object_name))
+            self._updates.append(self._setup_executor.submit(self._update_memory, m.spec.object_name, m.spec.settings))
             self._updates = [f for f in self._updates if not f.done()]
         if m.spec.role == "known" and all(r.state.is_finished() for r in runs if r.spec.role == "known"):
             for r in runs:

@@ -116,10 +116,13 @@ def set_up_run(spec: RunSpec, store: MemoryStore, meta: MetaLearner, bo_factory:
         return SetupResult(spec.run_id, None, error=f"set-up failed: {e}")
 
 
-def update_object_memory(meta: MetaLearner, object_name: str) -> str | None:
+def update_object_memory(meta: MetaLearner, object_name: str, settings: SimSettings | None = None) -> str | None:
     """The developmental memory update of an object whose runs completed
-    (``meta.update_object(name)`` when present). Returns an error message when it failed
-    (logged), else None."""
+    (``meta.update_object(name)`` when present), from its runs under ``settings`` (the completed
+    runs' simulator settings; ``meta.scoped`` when present). Returns an error message when it
+    failed (logged), else None."""
+    if settings is not None and hasattr(meta, "scoped"):
+        meta = meta.scoped(settings)
     update = getattr(meta, "update_object", None)
     if update is None:
         return None

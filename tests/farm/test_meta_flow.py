@@ -405,5 +405,11 @@ def test_meta_learning_only_learns_from_runs_under_the_same_simulator_settings(t
         assert runs["bounds"].bounds is not None and runs["bounds"].similar_object == "elbow_small"
         setup = runs["bounds"].setup
         assert sorted(setup["bounds_source_runs"]) == old_runs
+        # the source optimised again under the new settings: its developmental memory is
+        # recomputed from those runs only, not from a mix of both settings
+        again, _ = c.submit("name: source again\nobjects: [elbow_small]\nruns: 2\nseed: 5\n" + base)
+        run_until_idle(c, disp)
+        new_runs = sorted(r.run_id for r in c.store.list_runs(campaign_id=again))
+        assert sorted(c.store.latest_reduced_bounds("elbow_small", "paper").source_runs) == new_runs
     finally:
         c.close()
