@@ -579,10 +579,15 @@ class MemoryStore:
         return bool(self._rows("SELECT 1 FROM assets WHERE sha256 = ?", [sha256]))
 
     def put_object(self, rec: ObjectRecord, mesh_bytes: bytes | None = None,
-                   decomposition_bytes: bytes | None = None) -> None:
-        """Insert or replace an object, storing its mesh (and decomposition) bytes as assets in the
-        same transaction. ``mesh_bytes`` must hash to ``rec.spec.mesh_sha256``."""
+                   decomposition_bytes: bytes | None = None, features: Sequence[FeatureRecord] = ()) -> None:
+        """Insert or replace an object, storing its mesh (and decomposition) bytes as assets and
+        its ``features`` in the same transaction: all of it is stored or none. ``mesh_bytes`` must
+        hash to ``rec.spec.mesh_sha256``; every feature must name this object."""
         s = rec.spec
+        strays = sorted({f.object_name for f in features} - {s.name})
+        if strays:
+            raise MemoryStoreError(
+                f"object {s.name!r}: features of other objects {strays} passed with it; store those with put_feature")
         if mesh_bytes is not None and hashlib.sha256(mesh_bytes).hexdigest() != s.mesh_sha256:
             raise MemoryStoreError(
                 f"object {s.name!r}: mesh bytes do not hash to mesh_sha256 {s.mesh_sha256[:12]}...; "
@@ -607,6 +612,8 @@ class MemoryStore:
                  list(rec.extents) if rec.extents is not None else None,
                  [list(p) for p in rec.point_cloud] if rec.point_cloud is not None else None,
                  rec.created_at])
+            for f in features:
+                self._insert_feature(f)
 
     def get_object(self, name: str) -> ObjectRecord:
         """The object called ``name``; :class:`UnknownObjectError` when the memory lacks it."""
@@ -636,14 +643,18 @@ class MemoryStore:
             if not self._conn.execute("SELECT 1 FROM objects WHERE name = ?", [rec.object_name]).fetchall():
                 raise UnknownObjectError(
                     f"object {rec.object_name!r} is not in the memory; put_object before its features")
-            self._conn.execute(
-                "DELETE FROM object_features WHERE object_name = ? AND descriptor = ?",
-                [rec.object_name, rec.descriptor])
-            self._conn.execute(
-                """INSERT INTO object_features (object_name, descriptor, model_version, dim, feature, created_at)
-                   VALUES (?, ?, ?, ?, ?, ?)""",
-                [rec.object_name, rec.descriptor, rec.model_version, len(rec.feature),
-                 list(rec.feature), rec.created_at])
+            self._insert_feature(rec)
+
+    def _insert_feature(self, rec: FeatureRecord) -> None:
+        """Replace the ``rec.descriptor`` feature of its object (caller holds a transaction)."""
+        self._conn.execute(
+            "DELETE FROM object_features WHERE object_name = ? AND descriptor = ?",
+            [rec.object_name, rec.descriptor])
+        self._conn.execute(
+            """INSERT INTO object_features (object_name, descriptor, model_version, dim, feature, created_at)
+               VALUES (?, ?, ?, ?, ?, ?)""",
+            [rec.object_name, rec.descriptor, rec.model_version, len(rec.feature),
+             list(rec.feature), rec.created_at])
 
     def get_features(self, descriptor: str, model_version: str | None = None) -> list[FeatureRecord]:
         """All stored features of one descriptor (optionally one model version), by object name."""

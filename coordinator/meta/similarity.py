@@ -417,8 +417,7 @@ def store_object(store: Any, spec: Any, mesh_bytes: bytes, model: SimilarityMode
     if exists and not replace:
         raise ConfigError(f"object {spec.name!r} is already in the memory {store.path}; pass --replace to overwrite it")
     obj, feat = memory_records(spec, mesh_bytes, model)
-    store.put_object(obj, mesh_bytes=mesh_bytes)
-    store.put_feature(feat)
+    store.put_object(obj, mesh_bytes=mesh_bytes, features=[feat])  # one transaction: all or nothing
     return feat
 
 

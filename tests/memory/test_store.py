@@ -165,6 +165,26 @@ def test_objects_assets_features(store: MemoryStore) -> None:
     assert [o.name for o in store.list_objects()] == ["mug"]
 
 
+def test_an_object_and_its_features_are_stored_together_or_not_at_all(store: MemoryStore,
+                                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    mesh = b"v 0 0 1\n"
+    spec = ObjectSpec(name="jug", mass_kg=0.2, friction=0.6, mesh_sha256=hashlib.sha256(mesh).hexdigest())
+    feat = FeatureRecord(object_name="jug", descriptor="pointnet", model_version="ckpt-1", feature=[0.25] * 8)
+    with pytest.raises(MemoryStoreError, match=r"features of other objects \['cup'\]"):
+        store.put_object(ObjectRecord(spec=spec), mesh_bytes=mesh, features=[feat.model_copy(update={"object_name": "cup"})])
+
+    def fail(rec: FeatureRecord) -> None:  # the database fails after the object row is written
+        raise duckdb.IOException("disk full")
+
+    with monkeypatch.context() as m:
+        m.setattr(store, "_insert_feature", fail)
+        with pytest.raises(MemoryStoreError, match="storing object 'jug'"):
+            store.put_object(ObjectRecord(spec=spec), mesh_bytes=mesh, features=[feat])
+    assert store.list_objects() == [] and not store.has_asset(spec.mesh_sha256)  # nothing half-stored
+    store.put_object(ObjectRecord(spec=spec), mesh_bytes=mesh, features=[feat])
+    assert store.get_object("jug").spec == spec and store.get_features("pointnet") == [feat]
+
+
 def test_procedural(store: MemoryStore) -> None:
     rr = RunResultRecord(run_id="r1", campaign_id="c1", object_name="obj", condition="default",
                          best_params=P, final_scores=[60, 70, 80, 70, 70], final_mean=70.0, n_search=30)
