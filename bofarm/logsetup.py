@@ -42,18 +42,44 @@ def setup_logging(verbose: int = 0, log_json: bool = False) -> None:
 
 
 def init_zenoh_log() -> bool:
-    """Turn on Zenoh's own (Rust) log when ``RUST_LOG`` is set (e.g. ``RUST_LOG=zenoh=info``).
+    """Turn on Zenoh's own (Rust) log when ``RUST_LOG`` is set (e.g. ``RUST_LOG=zenoh=info``), on
+    **stderr** like every other log line of bofarm.
 
-    It goes straight to **stdout** in Zenoh's format (not through :mod:`logging`; measured with
-    zenoh-python 1.10), so set it on services (journald keeps both streams), not on a CLI call
-    whose ``--json`` output a script reads. That is where a refused TLS handshake, a wrong
-    password or an access-control denial shows on the coordinator.
-    Without ``RUST_LOG`` nothing is done (and zenoh is not even imported). Returns whether it
-    was turned on.
+    Zenoh writes its log to file descriptor 1 (not through :mod:`logging`; zenoh-python 1.10
+    offers no other sink), which would corrupt a command's ``--json`` output or a ``farm query``
+    table read by a script. So, before turning it on, this process's stdout moves to a new
+    descriptor that ``sys.stdout`` now writes to, and descriptor 1 becomes a copy of stderr: Zenoh
+    (and any child process, which inherits descriptor 1) log to stderr, Python's output goes to
+    the real stdout. That is where a refused TLS handshake, a wrong password or an access-control
+    denial shows on the coordinator. Without ``RUST_LOG`` nothing is done (and zenoh is not even
+    imported). Returns whether it was turned on.
     """
     if not os.environ.get("RUST_LOG"):
         return False
+    _stdout_off_fd1()
     import zenoh
 
     zenoh.try_init_log_from_env()  # a no-op if a logger is already installed
     return True
+
+
+_moved = False
+
+
+def _stdout_off_fd1() -> None:
+    """Point ``sys.stdout`` at a duplicate of descriptor 1, then make descriptor 1 stderr (once)."""
+    global _moved
+    if _moved:
+        return
+    try:
+        sys.stdout.flush()
+        fd1 = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # stdout replaced (pytest capture, ...): leave it
+        return
+    if fd1 != 1:
+        return
+    keep = os.dup(1)
+    os.dup2(sys.stderr.fileno(), 1)
+    encoding = getattr(sys.stdout, "encoding", None) or "utf-8"
+    sys.stdout = open(keep, "w", encoding=encoding, buffering=1, closefd=True)  # noqa: SIM115 (lives as long as the process)
+    _moved = True
