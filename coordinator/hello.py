@@ -32,6 +32,9 @@ class HelloServer:
         self._lock = threading.Lock()
         self._queryable = session.declare_queryable(keys.HELLO, self._on_query)
         self._token = session.liveliness().declare_token(keys.COORDINATOR_LIVELINESS)
+        # presence on the version-independent hello key: a worker of any version sees this
+        # coordinator appear and says the hello again (worker.node: refused, it stops)
+        self._presence = session.liveliness().declare_token(keys.HELLO)
 
     def reply_payload(self) -> bytes:
         return json.dumps({"hello": "bofarm", "protocol": protocol.PROTOCOL_VERSION, "role": "coordinator", "id": None}).encode()
@@ -63,7 +66,7 @@ class HelloServer:
                 pass
 
     def close(self) -> None:
-        for ent in (self._token, self._queryable):
+        for ent in (self._presence, self._token, self._queryable):
             try:
                 ent.undeclare()
             except Exception:  # noqa: BLE001,S110 - closing anyway

@@ -435,9 +435,10 @@ def farm_acl_policy(acl: AccessControlSettings, layout: KeyLayout = DEFAULT_KEYS
         _Rule("coordinator-liveliness-in", ("ingress",), ("liveliness_query", "declare_liveliness_subscriber"), (layout.coordinator_liveliness,)),
         _Rule("coordinator-liveliness-out", ("egress",), ("liveliness_token", "reply"), (layout.coordinator_liveliness,)),
         # the version hello (keys.HELLO): every known identity may ask which protocol version the
-        # coordinator speaks, so a version skew is refused with a message instead of silence
-        _Rule("hello-in", ("ingress",), ("query",), (keys.HELLO,)),
-        _Rule("hello-out", ("egress",), ("reply",), (keys.HELLO,)),
+        # coordinator speaks, so a version skew is refused with a message instead of silence, and
+        # see the coordinator's presence token there (a worker says the hello again when it appears)
+        _Rule("hello-in", ("ingress",), ("query", "declare_liveliness_subscriber", "liveliness_query"), (keys.HELLO,)),
+        _Rule("hello-out", ("egress",), ("reply", "liveliness_token"), (keys.HELLO,)),
     ]
     p.rules.extend(coord_seen)
     seen_by: list[str] = []

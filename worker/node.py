@@ -8,7 +8,8 @@ process directly, which evaluates it on its main thread and replies itself. No p
 thread on a job's path.
 
 The **parent** process owns the worker's identity on the farm: the version hello (before
-anything is declared), a *fallback* queryable on ``keys.worker_slot_jobs`` (not complete: Zenoh
+anything is declared, and again whenever a coordinator appears later: a restart or an upgrade;
+one of another protocol version stops the worker with the refusal), a *fallback* queryable on ``keys.worker_slot_jobs`` (not complete: Zenoh
 routes a get to it only when no slot queryable matches — an unknown slot gets a
 :class:`~shared.protocol.JobRejected`, a slot that is restarting or gone during shutdown hands
 the job back), and the worker's liveliness token (``keys.worker_liveliness``), declared only
@@ -519,6 +520,10 @@ class WorkerNode:
         self.cache_dir = config.cache_dir or default_cache_dir()
         self.handed_back = 0  # jobs the parent's fallback queryable handed back
         self._token: Any = None
+        #: set when a coordinator (re)appears (its presence token on ``keys.HELLO``): say hello again
+        self._recheck = threading.Event()
+        #: the VersionSkewError of a coordinator met after start (run() raises it once stopped)
+        self.refusal: Exception | None = None
 
     def request_stop(self) -> None:
         """Begin a clean shutdown; called again, hand running jobs back at once."""
@@ -585,6 +590,32 @@ class WorkerNode:
         if v is None:
             log.warning("worker %s: no coordinator answered the version hello (keys.HELLO); serving anyway", self.worker_id)
 
+    def _on_coordinator_presence(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:  # a Zenoh callback: only flag it
+            self._recheck.set()
+
+    def _recheck_versions(self, session: Any) -> None:
+        """Thread: each time a coordinator appears (a restart, an upgrade, a reconnect), say the
+        version hello again; a coordinator of another protocol version stops this worker (it
+        could never be dispatched to) and :meth:`run` raises the refusal, so ``farm worker``
+        exits 2 with the message, as it does at start."""
+        from shared.errors import VersionSkewError
+
+        while not self._stop.is_set():
+            if not self._recheck.wait(0.5):
+                continue
+            self._recheck.clear()
+            try:
+                self._check_version(session)
+            except VersionSkewError as e:
+                self.refusal = e
+                self.request_stop()
+                return
+            except Exception as e:  # noqa: BLE001 - a closing session, ...: the next appearance retries
+                log.debug("version re-check: %s", e)
+
     def _slot_spec(self, i: int) -> SlotSpec:
         import pickle
 
@@ -629,7 +660,7 @@ class WorkerNode:
 
         cfg = self.config
         session = None
-        queryable = None
+        queryable = presence = None
         try:
             # slot processes start (spawn: safe with or without a Zenoh session) and load their
             # evaluator meanwhile; they open their sessions only after the hello (go)
@@ -648,6 +679,12 @@ class WorkerNode:
             for s in self.slots:
                 s.wait_ready()
             self._token = session.liveliness().declare_token(keys.worker_liveliness(self.worker_id, cfg.slots))
+            # the coordinator's presence on the version-independent hello key: a coordinator of any
+            # protocol version that appears later (restart, upgrade) is asked the hello again
+            presence = session.liveliness().declare_subscriber(
+                keys.HELLO, zenoh.handlers.Callback(self._on_coordinator_presence, indirect=False)
+            )
+            threading.Thread(target=self._recheck_versions, args=(session,), name="bofarm-version-recheck", daemon=True).start()
             log.info("worker %s ready: %d slots, evaluator %s", self.worker_id, cfg.slots, cfg.evaluator)
             self.ready.set()
             while not self._stop.is_set() and not (stop is not None and stop.is_set()):
@@ -660,12 +697,14 @@ class WorkerNode:
         finally:
             for s in self.slots:
                 s.kill()
-            for ent in (self._token, queryable):
+            for ent in (self._token, presence, queryable):
                 if ent is not None:
                     with contextlib.suppress(Exception):
                         ent.undeclare()
             if session is not None:
                 session.close()
+        if self.refusal is not None:
+            raise self.refusal
 
     def _drain(self) -> None:
         """Stop the slots: running jobs finish or are handed back at the drain deadline."""

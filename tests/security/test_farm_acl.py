@@ -102,3 +102,30 @@ def test_worker_serves_jobs_and_cannot_be_impersonated(coord: Coordinator, certs
     assert {e.worker_id for e in done} == {"w1"}
     # served by the real w1 (trivial evaluator), never by the impostor still running beside it
     assert {e.outcome.evaluator for e in done} == {"trivial"}
+
+
+def test_a_worker_under_access_control_sees_a_coordinator_appear(coord: Coordinator, certs: Certs, tmp_path: Path) -> None:
+    """The coordinator's presence token on the hello key passes the access control, so a worker
+    identity says the version hello again when a coordinator (re)appears (worker.node)."""
+    from coordinator.hello import HelloServer
+
+    node = coord.worker(certs, tmp_path, "w1", cert_of="w1")
+    hellos: list[int | None] = []
+    check = node._check_version
+
+    def counted(session: object) -> None:
+        hellos.append(1)
+        check(session)
+
+    node._check_version = counted  # type: ignore[method-assign]
+    time.sleep(0.5)
+    assert hellos == []  # nothing appeared yet
+    server = HelloServer(coord.session)  # a coordinator appears on this router
+    try:
+        end = time.monotonic() + 15
+        while not hellos and time.monotonic() < end:
+            time.sleep(0.05)
+        assert hellos, "the worker did not see the coordinator's presence token through the access control"
+        assert not node.stopping and node.refusal is None  # same version: it serves on
+    finally:
+        server.close()

@@ -32,29 +32,42 @@ def patched_farm(*args: str, timeout: float = 60) -> subprocess.CompletedProcess
     )
 
 
+def start_coordinator(ep: str, db: Path, logf: Path, patched: bool = False) -> subprocess.Popen[bytes]:
+    """A real ``farm coordinator`` on ``ep`` (``patched``: its protocol version is 2), once it
+    accepts connections (a same-version CLI, or for the patched one a session, gets through)."""
+    argv = ["-c", PATCHED] if patched else ["-m", "bofarm"]
+    with open(logf, "ab") as log:
+        proc = subprocess.Popen(  # noqa: S603
+            [sys.executable, *argv, "coordinator", "--db", str(db), "--listen", ep],
+            stdout=log, stderr=subprocess.STDOUT, env=subprocess_env(), cwd=ROOT,
+        )
+    t0 = time.monotonic()
+    while True:
+        try:
+            if patched:
+                with open_session(TransportConfig.client(ep)) as s:
+                    if protocol.check_coordinator_version(s, "coordinator", timeout_s=1.0) is None:
+                        raise RuntimeError("no hello yet")
+            else:
+                with ControlClient(ep, timeout_s=2) as c:
+                    c.request(ListRequest())
+            return proc
+        except VersionSkewError:  # the patched coordinator answers: it is up
+            return proc
+        except Exception:  # noqa: BLE001 - still starting
+            assert proc.poll() is None and time.monotonic() - t0 < 60, logf.read_text()
+            time.sleep(0.3)
+
+
 @pytest.fixture()
 def coordinator(tmp_path: Path):  # type: ignore[no-untyped-def]
     ep = free_tcp_endpoint()
     logf = tmp_path / "coordinator.log"
-    log = open(logf, "ab")  # noqa: SIM115
-    proc = subprocess.Popen(  # noqa: S603
-        [sys.executable, "-m", "bofarm", "coordinator", "--db", str(tmp_path / "f.duckdb"), "--listen", ep],
-        stdout=log, stderr=subprocess.STDOUT, env=subprocess_env(), cwd=ROOT,
-    )
+    proc = start_coordinator(ep, tmp_path / "f.duckdb", logf)
     try:
-        t0 = time.monotonic()
-        while True:  # until it answers a same-version CLI
-            try:
-                with ControlClient(ep, timeout_s=2) as c:
-                    c.request(ListRequest())
-                break
-            except Exception:  # noqa: BLE001 - still starting
-                assert proc.poll() is None and time.monotonic() - t0 < 60, logf.read_text()
-                time.sleep(0.3)
         yield ep, logf
     finally:
         stop_process(proc)
-        log.close()
 
 
 def test_worker_and_cli_of_another_version_are_refused_on_both_sides(coordinator) -> None:  # type: ignore[no-untyped-def]
@@ -81,6 +94,54 @@ def test_worker_and_cli_of_another_version_are_refused_on_both_sides(coordinator
         from shared.protocol_control import StatusRequest
 
         assert cl.request(StatusRequest()).workers == []
+
+
+def test_a_running_worker_stops_when_a_coordinator_of_another_version_takes_over(tmp_path: Path) -> None:
+    """The hello is said again whenever a coordinator appears (its presence token on the
+    version-independent hello key): a same-version restart keeps the worker, an upgraded
+    coordinator (v2 here) ends it with exit code 2 and the versions named, on both sides."""
+    from shared.protocol_control import StatusRequest
+
+    ep = free_tcp_endpoint()
+    log1, log2 = tmp_path / "c1.log", tmp_path / "c2.log"
+    c1 = start_coordinator(ep, tmp_path / "a.duckdb", log1)
+    w = subprocess.Popen(  # noqa: S603
+        [sys.executable, "-m", "bofarm", "worker", "--connect", ep, "--worker-id", "w5", "--evaluator", "trivial",
+         "--cache-dir", str(tmp_path / "cache")],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=subprocess_env(), cwd=ROOT,
+    )
+    c2 = None
+    try:
+        def joined() -> bool:
+            with ControlClient(ep, timeout_s=2) as cl:
+                return [x.worker_id for x in cl.request(StatusRequest()).workers] == ["w5"]
+
+        t0 = time.monotonic()
+        while not joined():
+            assert w.poll() is None and time.monotonic() - t0 < 60
+            time.sleep(0.2)
+        # a same-version coordinator restart: the worker says the hello again and stays
+        stop_process(c1)
+        c1 = start_coordinator(ep, tmp_path / "a.duckdb", log1)
+        t0 = time.monotonic()
+        while not joined():
+            assert w.poll() is None and time.monotonic() - t0 < 60
+            time.sleep(0.2)
+        # an upgraded coordinator (protocol v2) takes the endpoint over: the v1 worker stops itself
+        stop_process(c1)
+        c2 = start_coordinator(ep, tmp_path / "b.duckdb", log2, patched=True)
+        out, err = w.communicate(timeout=60)
+        assert w.returncode == 2, err
+        assert "coordinator speaks protocol v2, this worker v1: upgrade" in " ".join(err.split()), err
+        time.sleep(0.3)
+        assert "refused worker w5: it speaks protocol v1, this coordinator v2" in log2.read_text()
+    finally:
+        if w.poll() is None:
+            w.kill()
+            w.communicate()
+        for c in (c1, c2):
+            if c is not None:
+                stop_process(c)
 
 
 def test_in_process_patched_cli_raises_version_skew(coordinator, monkeypatch) -> None:  # type: ignore[no-untyped-def]
