@@ -17,6 +17,12 @@ The script imports the simulator of the current working directory (``sys.path[0]
 the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
 difference and says where. ``--quick`` runs the 4 cases of the regression test
 ``tests/worker/sim/test_sim_identity.py`` (which compares with a committed fixture).
+
+Bit identity holds on one *numeric platform* (:func:`numeric_platform`, printed by every run):
+numpy and OpenBLAS choose their kernels by the CPU they run on, so the same code gives other
+last bits, then other grasps and scores, on an AVX-512 Intel host than on an AVX2 AMD one.
+References are recorded, and compared, per platform; the regression test keeps one fixture
+directory per platform (``tests/worker/sim/data/identity/PLATFORM/``).
 """
 
 from __future__ import annotations
@@ -63,6 +69,26 @@ def point(index: int) -> dict[str, float]:
     rng = np.random.default_rng(12345)
     us = rng.uniform(size=(4, DEFAULT_SPACE.dim))
     return DEFAULT_SPACE.array_to_point(DEFAULT_SPACE.from_unit(us[index - 1]))
+
+
+def numeric_platform() -> str:
+    """The float code paths this process's numpy and BLAS take, e.g. ``x86_64-avx2-openblas_Haswell``:
+    the machine, numpy's widest SIMD level in use (``avx512`` when its AVX-512 (SKX) kernels
+    run, else ``avx2`` / ``baseline``) and the BLAS library with the kernel set it picked for
+    this CPU (threadpoolctl; ``blas_unknown`` without it)."""
+    import platform
+
+    from numpy._core._multiarray_umath import __cpu_features__ as cpu
+
+    simd = "avx512" if cpu.get("AVX512_SKX") else "avx2" if cpu.get("AVX2") else "baseline"
+    try:
+        from threadpoolctl import threadpool_info
+    except ImportError:
+        blas = "blas_unknown"
+    else:
+        blas = next((f"{i['internal_api']}_{i.get('architecture')}" for i in threadpool_info()
+                     if i.get("user_api") == "blas"), "blas_none")
+    return f"{platform.machine()}-{simd}-{blas}"
 
 
 def _hex(xs) -> list[str]:
@@ -146,6 +172,7 @@ def main() -> None:
                     help="legacy: the old default the recorded references use (default); default: SimSettings()")
     args = ap.parse_args()
     cases = QUICK_CASES if args.quick else full_cases()
+    print(f"numeric platform: {numeric_platform()}")
     if args.record:
         res = []
         for case in cases:

@@ -1,13 +1,19 @@
 """Speed-ups of the simulator must not change scores: compare evaluations with fixtures.
 
-``data/sim_v2_identity.json`` was recorded with ``benchmarks/sim_perf_identity.py --record
---quick`` on main at 7cd1870 (simulator version 2), before the rasteriser/pipeline speed-ups.
-Each case compares the full outcome (per-attempt statuses, reasons, simulated times), a hash of
-every height map the pipeline saw, the chosen grasp of every attempt and the final heap poses as
-exact floats. A difference means scores moved: bump ``SIM_VERSION`` (and re-record) only if that
-is intended. The fixture was recorded on this project's machine (x86-64, numpy's OpenBLAS with
-its SkylakeX kernels, the pinned PyBullet wheel): BLAS and Bullet floats may differ on another
-CPU, where the fixture must first be re-recorded from the reference commit.
+``data/identity/PLATFORM/legacy.json`` holds the old default (``SimSettings.legacy()``), recorded
+with ``benchmarks/sim_perf_identity.py --record --quick`` on the code of 7cd1870 (simulator
+version 2, before the rasteriser/pipeline speed-ups and before the cheaper-physics settings);
+``default.json`` today's default ``SimSettings()``, recorded with ``--quick --settings default``
+on 1e347c7 (when those settings became the default). Each case compares the full outcome
+(per-attempt statuses, reasons, simulated times), a hash of every height map the pipeline saw,
+the chosen grasp of every attempt and the final heap poses as exact floats. A difference means
+scores moved: bump ``SIM_VERSION`` (and re-record) only if that is intended.
+
+Exact floats hold on one numeric platform (``numeric_platform()`` of the script: the CPU's SIMD
+level numpy uses and the BLAS kernels chosen for it): the AVX-512 Intel host the first fixtures
+were recorded on and an AVX2 AMD host give different last bits, then different grasps, for the
+same code. So there is one fixture directory per platform; on a platform without one the test
+fails and says how to record it (from the reference commits, never from the code under test).
 """
 
 from __future__ import annotations
@@ -20,13 +26,10 @@ import pytest
 
 HERE = Path(__file__).resolve().parent
 SCRIPT = HERE.parents[2] / "benchmarks" / "sim_perf_identity.py"
-#: the old default (``SimSettings.legacy()``): recorded before any speed-up and before the
-#: cheaper-physics settings existed; settings equal to the old values must still reproduce it
-FIXTURE = json.loads((HERE / "data" / "sim_v2_identity.json").read_text())
-#: today's default ``SimSettings()`` (recorded with ``--quick --settings default`` when the
-#: cheaper-physics settings became the default): a change to what the default computes shows here
-FIXTURE_DEFAULT = json.loads((HERE / "data" / "sim_v2_default_identity.json").read_text())
-CASES = [("legacy", i) for i in range(len(FIXTURE))] + [("default", i) for i in range(len(FIXTURE_DEFAULT))]
+IDENTITY = HERE / "data" / "identity"
+#: per fixture kind: the commit whose simulator is the code of record, and the commit whose
+#: identity script records it (the script came after 7cd1870; its first version fits that tree)
+REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7")}
 
 
 def _script():
@@ -37,30 +40,52 @@ def _script():
     return mod
 
 
+MOD = _script()
+PLATFORM = MOD.numeric_platform()
+CASES = [(kind, i) for kind in REFERENCE for i in range(len(MOD.QUICK_CASES))]
+
+
+def _fixture(platform_dir: Path, kind: str) -> list[dict]:
+    return json.loads((platform_dir / f"{kind}.json").read_text())
+
+
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("BOFARM_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
 
 
-def test_the_fixtures_cover_the_quick_cases() -> None:
-    mod = _script()
-    assert [tuple(r["case"]) for r in FIXTURE] == [tuple(c) for c in mod.QUICK_CASES]
-    assert [tuple(r["case"]) for r in FIXTURE_DEFAULT] == [tuple(c) for c in mod.QUICK_CASES]
+def test_every_platform_fixture_covers_the_quick_cases() -> None:
     from shared.evaluation import SimSettings
 
+    platforms = sorted(p for p in IDENTITY.iterdir() if p.is_dir())
+    assert len(platforms) >= 2
+    default_fp = SimSettings(attempts=6, n_instances=6).fingerprint()
     # the legacy fixture is the old default's, under the fingerprint it always had
-    assert SimSettings.legacy(attempts=6, n_instances=6).fingerprint() != SimSettings(attempts=6, n_instances=6).fingerprint()
-    assert {r["settings_fingerprint"] for r in FIXTURE_DEFAULT} == {SimSettings(attempts=6, n_instances=6).fingerprint()}
-    # the cases exercise grasps that deliver, drop and miss, not just empty heaps
-    statuses = {a["status"] for r in FIXTURE for a in r["outcome"]["attempts"]}
-    assert {"delivered", "dropped", "missed"} <= statuses
+    assert SimSettings.legacy(attempts=6, n_instances=6).fingerprint() != default_fp
+    for p in platforms:
+        legacy, default = _fixture(p, "legacy"), _fixture(p, "default")
+        assert [tuple(r["case"]) for r in legacy] == [tuple(c) for c in MOD.QUICK_CASES], p.name
+        assert [tuple(r["case"]) for r in default] == [tuple(c) for c in MOD.QUICK_CASES], p.name
+        assert {r["settings_fingerprint"] for r in default} == {default_fp}, p.name
+        # the cases exercise grasps that deliver, drop and miss, not just empty heaps
+        statuses = {a["status"] for r in legacy for a in r["outcome"]["attempts"]}
+        assert {"delivered", "dropped", "missed"} <= statuses, p.name
 
 
-@pytest.mark.parametrize(("settings", "index"), CASES,
-                         ids=[f"{s}-{(FIXTURE if s == 'legacy' else FIXTURE_DEFAULT)[i]['case'][0]}" for s, i in CASES])
-def test_evaluation_is_bit_identical_to_the_recorded_one(settings: str, index: int) -> None:
-    mod = _script()
-    ref = (FIXTURE if settings == "legacy" else FIXTURE_DEFAULT)[index]
-    got = mod.fingerprint(tuple(ref["case"]), settings)
+@pytest.mark.parametrize(("kind", "index"), CASES, ids=[f"{k}-{MOD.QUICK_CASES[i][0]}" for k, i in CASES])
+def test_evaluation_is_bit_identical_to_the_recorded_one(kind: str, index: int) -> None:
+    here = IDENTITY / PLATFORM
+    if not (here / f"{kind}.json").exists():
+        known = ", ".join(sorted(p.name for p in IDENTITY.iterdir() if p.is_dir()))
+        settings = " --settings default" if kind == "default" else ""
+        code, script = REFERENCE[kind]
+        pytest.fail(
+            f"no {kind} identity fixture for this numeric platform {PLATFORM!r} (fixtures exist for: "
+            f"{known}). Record it from the reference code, not from the code under test: "
+            f"git worktree add /tmp/ref {code} && git show {script}:benchmarks/sim_perf_identity.py > /tmp/identity.py "
+            f"&& mkdir -p {here} && cd /tmp/ref && python /tmp/identity.py --record {here / (kind + '.json')} --quick{settings}"
+        )
+    ref = _fixture(here, kind)[index]
+    got = MOD.fingerprint(tuple(ref["case"]), kind)
     assert len(got["frames"]) == len(ref["outcome"]["attempts"])
-    assert mod.compare(ref, got) is None, mod.compare(ref, got)
+    assert MOD.compare(ref, got) is None, MOD.compare(ref, got)
