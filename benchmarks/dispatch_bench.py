@@ -11,6 +11,12 @@ The coordinator side is this process: a Zenoh router session owning a real
 
 - ``floor``: a raw Zenoh get answered inline by another Python process (no bofarm code): the
   transport's own round trip on this machine, for comparison.
+- ``ladder``: where the time between ``floor`` and ``latency`` goes. The same raw get, carrying
+  a real ``Job``, answered by an echo process in three ways, interleaved over ``--rounds``:
+  ``raw`` (a fixed reply: the floor), ``work`` (what a slot does per job, on Zenoh's callback
+  thread: decode and validate the Job, ``run_evaluation`` of the trivial evaluator, encode the
+  result) and ``work+handoff`` (the same on the main thread after a queue hand-off, as a slot
+  does). The coordinator side decodes nothing: the rest of ``latency`` is the dispatcher's.
 - ``latency``: 3 real ``farm worker`` processes (trivial evaluator, no sleep); one job at a
   time; round trip submit -> JobDone, and the dispatch overhead = round trip - the evaluation's
   own wall time (reported by the slot process). Median and p99. (The ``JobSpec`` is built
@@ -164,7 +170,7 @@ def real_workers(c: Coordinator, n: int, slots: int, settle_s: float = 1.0) -> N
 def bench_latency(args: argparse.Namespace) -> dict[str, float]:
     c = Coordinator()
     try:
-        real_workers(c, 3, 1)
+        real_workers(c, args.latency_workers, 1)
         d = c.dispatcher
         for i in range(50):  # warm-up
             d.submit(spec(i, "warm"))
@@ -181,7 +187,7 @@ def bench_latency(args: argparse.Namespace) -> dict[str, float]:
             "rtt_median_ms": statistics.median(rtt), "rtt_p99_ms": pct(rtt, 99),
             "overhead_median_ms": statistics.median(over), "overhead_p99_ms": pct(over, 99),
         }
-        print(f"latency  ({args.latency_jobs} sequential jobs, 3 workers x 1 slot, trivial evaluator)")
+        print(f"latency  ({args.latency_jobs} sequential jobs, {args.latency_workers} workers x 1 slot, trivial evaluator)")
         print(f"  round trip submit->JobDone : median {res['rtt_median_ms']:.3f} ms   p99 {res['rtt_p99_ms']:.3f} ms")
         print(f"  dispatch overhead (- eval) : median {res['overhead_median_ms']:.3f} ms   p99 {res['overhead_p99_ms']:.3f} ms")
         return res
@@ -224,22 +230,85 @@ def bench_throughput(args: argparse.Namespace) -> dict[str, float]:
 
 
 # --- the transport floor ------------------------------------------------------------------------
-def echo_server(endpoint: str) -> None:
-    """A Zenoh client replying inline to gets on bench/echo (no bofarm code at all)."""
+def echo_server(endpoint: str, mode: str = "raw") -> None:
+    """A Zenoh client answering gets on bench/echo: ``raw`` replies a fixed payload inline (no
+    bofarm code at all); ``work`` does a slot's per-job work inline, ``work+handoff`` on the
+    main thread after a queue hand-off (see ``ladder``)."""
     import zenoh
 
+    from worker.evaluators import EvalContext, load_evaluator, run_evaluation
+    from worker.node import done_result_bytes
+
     session = open_session(TransportConfig.client(endpoint))
+    evaluator = load_evaluator("trivial")
+    handoff: queue.SimpleQueue[Any] = queue.SimpleQueue()
+
+    def work(q: Any) -> None:
+        job = decode_as(q.payload.to_bytes(), Job)
+        ctx = EvalContext(request=job.request, obj=job.obj, mesh_file=None, time_limit_s=job.request.settings.time_limit_s,
+                          job_id=job.job_id, attempt_id=job.attempt_id)
+        out = run_evaluation(evaluator, ctx)
+        q.reply(q.key_expr, done_result_bytes(job, "echo", 0, out.model_dump_json().encode()))
+        q.drop()
 
     def on_query(q: Any) -> None:
-        q.reply(q.key_expr, b"x" * 300)
-        q.drop()
+        if mode == "raw":
+            q.reply(q.key_expr, b"x" * 300)
+            q.drop()
+        elif mode == "work":
+            work(q)
+        else:
+            handoff.put(q)
 
     qbl = session.declare_queryable("bench/echo", zenoh.handlers.Callback(on_query, indirect=False))
     try:
-        sys.stdin.read()
+        if mode == "work+handoff":
+            threading.Thread(target=lambda: (sys.stdin.read(), handoff.put(None)), daemon=True).start()
+            while (q := handoff.get()) is not None:
+                work(q)
+        else:
+            sys.stdin.read()
     finally:
         qbl.undeclare()
         session.close()
+
+
+def bench_ladder(args: argparse.Namespace) -> dict[str, list[float]]:
+    """Raw get round trips with a real Job payload to the three echo modes, interleaved."""
+    import zenoh
+
+    sp = spec(1, "ladder")
+    payload = Job(campaign_id=sp.campaign_id, run_id=sp.run_id, iteration=sp.iteration, job_id=sp.job_id, attempt_id=1,
+                  request=sp.request, obj=sp.obj, deadline_s=sp.timeout_s).encode()
+    modes = ("raw", "work", "work+handoff")
+    res: dict[str, list[float]] = {m: [] for m in modes}
+    n = max(200, args.latency_jobs // 2)
+    for _ in range(args.rounds):
+        for mode in modes:
+            ep = free_tcp_endpoint()
+            s = open_session(TransportConfig.router(ep))
+            p = subprocess.Popen([sys.executable, __file__, "--echo-server", ep, mode], stdin=subprocess.PIPE, cwd=ROOT)
+            try:
+                time.sleep(2.0)
+                got: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+                rtt = []
+                for i in range(n + 50):
+                    t0 = time.perf_counter()
+                    s.get("bench/echo", zenoh.handlers.Callback(lambda r: got.put(r.ok.payload.to_bytes()), indirect=False),
+                          payload=payload, timeout=5, consolidation=zenoh.ConsolidationMode.NONE)
+                    got.get(timeout=5)
+                    if i >= 50:
+                        rtt.append((time.perf_counter() - t0) * 1e3)
+                res[mode].append(statistics.median(rtt))
+            finally:
+                if p.stdin:
+                    p.stdin.close()
+                p.wait(timeout=10)
+                s.close()
+    print(f"ladder   (raw get with a {len(payload)}-byte Job, {n} gets x {args.rounds} rounds, interleaved; median per round, ms)")
+    for mode in modes:
+        print(f"  {mode:<13}: {'  '.join(f'{x:.3f}' for x in res[mode])}   median of rounds {statistics.median(res[mode]):.3f}")
+    return res
 
 
 def bench_floor(args: argparse.Namespace) -> dict[str, float]:
@@ -413,7 +482,7 @@ def bench_capacity(args: argparse.Namespace) -> dict[str, float]:
 
 def main() -> None:
     if len(sys.argv) > 1 and sys.argv[1] == "--echo-server":
-        echo_server(sys.argv[2])
+        echo_server(sys.argv[2], sys.argv[3] if len(sys.argv) > 3 else "raw")
         return
     if len(sys.argv) > 1 and sys.argv[1] == "--synthetic-worker":
         ep, wid, slots, eval_ms = sys.argv[2], sys.argv[3], int(sys.argv[4]), float(sys.argv[5])
@@ -423,6 +492,7 @@ def main() -> None:
     ap.add_argument("which", nargs="*", default=["floor", "latency", "throughput", "capacity", "failover"])
     ap.add_argument("--trials", type=int, default=5, help="failover trials")
     ap.add_argument("--latency-jobs", type=int, default=1000)
+    ap.add_argument("--latency-workers", type=int, default=3, help="workers (1 slot each) of the latency benchmark")
     ap.add_argument("--jobs", type=int, default=None, help="jobs per throughput round / capacity run")
     ap.add_argument("--slots", type=int, default=2, help="slots per real worker (throughput)")
     ap.add_argument("--rounds", type=int, default=3)
@@ -453,6 +523,8 @@ def main() -> None:
             args.jobs = None
         elif w == "floor":
             bench_floor(args)
+        elif w == "ladder":
+            bench_ladder(args)
         elif w == "failover":
             bench_failover(args)
         elif w == "capacity":
