@@ -45,6 +45,39 @@ class CMAResult:
     n_generations: int
 
 
+def _can_sample_population(es: CMA) -> bool:
+    """Does this ``cmaes.CMA`` have the internals :func:`_sample_population` reads?"""
+    return all(hasattr(es, a) for a in ("_eigen_decomposition", "_rng", "_mean", "_sigma", "_bounds", "_n_dim"))
+
+
+def _sample_population(es: CMA) -> np.ndarray:
+    """One generation's samples, bit for bit what ``es.ask()`` returns called
+    ``es.population_size`` times with no resampling (``n_max_resampling = 0``).
+
+    Why: ``CMA.ask()`` draws one sample per call and rebuilds ``B·diag(D)`` each time, ~40 µs a
+    sample, which was a third of a proposal's time (docs/bo.md). Here the matrix is built once,
+    the normal draws come from the same ``RandomState`` in one call (the same stream: the
+    legacy generator fills arrays value by value), each sample's ``B·diag(D)·z`` is the same
+    matrix-vector product, and the shift, scale and clip to the box are the same element-wise
+    operations, so a run's proposals do not change (tested against ``CMA.ask`` in
+    ``tests/bo/test_design_infill.py``). Reads ``cmaes`` internals (checked by
+    :func:`_can_sample_population`; without them the lane falls back to ``ask``).
+    """
+    B, D = es._eigen_decomposition()
+    BD = B.dot(np.diag(D))
+    n, k = es._n_dim, es.population_size
+    Z = es._rng.randn(k, n)
+    Y = np.empty((k, n))
+    for i in range(k):
+        Y[i] = BD.dot(Z[i])
+    X = es._mean + es._sigma * Y
+    if es._bounds is not None:
+        lo, hi = es._bounds[:, 0], es._bounds[:, 1]
+        X = np.where(X < lo, lo, X)
+        X = np.where(X > hi, hi, X)
+    return X
+
+
 class _Lane:
     """One start's chain of CMA-ES runs (the first, then its IPOP restarts)."""
 
@@ -67,6 +100,8 @@ class _Lane:
         self.history: list[float] = []
 
     def ask(self) -> np.ndarray:
+        if self.settings.max_resampling == 0 and _can_sample_population(self.es):
+            return _sample_population(self.es)
         return np.array([self.es.ask() for _ in range(self.es.population_size)])
 
     def tell(

@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import qmc
 
 from coordinator.bo.design import maximin_lhs, min_pairwise_distance
-from coordinator.bo.infill import CMASettings, _snap_to_faces, maximise
+from coordinator.bo.infill import CMASettings, _can_sample_population, _sample_population, _snap_to_faces, maximise
 
 
 def test_maximin_lhs_is_a_lhs_and_beats_random_lhs() -> None:
@@ -108,3 +108,32 @@ def test_restart_only_best_gives_the_restart_to_the_leader_only() -> None:
     assert converged_lane(False, level) == (True, 2 * 7)  # λ₀ = 4 + ⌊3 ln 3⌋ = 7, doubled
     assert converged_lane(True, level)[0] is False
     assert converged_lane(True, 1.0) == (True, 14)  # it holds the best value itself
+
+
+def test_population_sampling_is_bit_identical_to_cmaes_ask() -> None:
+    """The batched sampler reproduces ``cmaes.CMA.ask`` exactly (same stream, same floats),
+    generation after generation, clipping at the box included; a change in the installed
+    cmaes that breaks this shows here (the sampler reads its internals)."""
+    from cmaes import CMA
+
+    d = 9
+    rng = np.random.default_rng(3)
+    target = rng.random(d)
+
+    def make(popsize: int | None) -> CMA:
+        return CMA(mean=np.full(d, 0.9), sigma=0.25, bounds=np.tile([0.0, 1.0], (d, 1)), seed=1234,
+                   population_size=popsize, n_max_resampling=0)
+
+    for popsize in (None, 20):
+        a, b = make(popsize), make(popsize)
+        assert _can_sample_population(b)
+        clipped = 0
+        for _ in range(25):
+            Xa = np.array([a.ask() for _ in range(a.population_size)])
+            Xb = _sample_population(b)
+            assert Xb.shape == Xa.shape and Xa.tobytes() == Xb.tobytes()
+            clipped += int(np.sum((Xa == 0.0) | (Xa == 1.0)))
+            vals = np.sum((Xa - target) ** 2, axis=1)
+            a.tell(list(zip(Xa, vals)))
+            b.tell(list(zip(Xb, vals)))
+        assert clipped > 0  # the box was hit: clipping is covered
