@@ -9,8 +9,8 @@ thread on a job's path.
 
 The **parent** process owns the worker's identity on the farm: the version hello (before
 anything is declared, and again whenever a coordinator appears later: a restart or an upgrade;
-one of another protocol version stops the worker with the refusal), a *fallback* queryable on ``keys.worker_slot_jobs`` (not complete: Zenoh
-routes a get to it only when no slot queryable matches — an unknown slot gets a
+one of another protocol version stops the worker with the refusal), a *fallback* queryable on
+``keys.worker_slot_jobs`` (not complete: Zenoh routes a get to it only when no slot queryable matches — an unknown slot gets a
 :class:`~shared.protocol.JobRejected`, a slot that is restarting or gone during shutdown hands
 the job back), and the worker's liveliness token (``keys.worker_liveliness``), declared only
 after every slot has declared its queryable. It supervises the slots: a dead slot process is
