@@ -12,8 +12,9 @@ scores moved: bump ``SIM_VERSION`` (and re-record) only if that is intended.
 Exact floats hold on one numeric platform (``numeric_platform()`` of the script: the CPU's SIMD
 level numpy uses and the BLAS kernels chosen for it): the AVX-512 Intel host the first fixtures
 were recorded on and an AVX2 AMD host give different last bits, then different grasps, for the
-same code. So there is one fixture directory per platform; on a platform without one the test
-fails and says how to record it (from the reference commits, never from the code under test).
+same code. So there is one fixture directory per platform. On a platform without one the test
+accepts floats identical to any recorded platform's (that cannot happen by chance) and otherwise
+fails and says how to record one (from the reference commits, never from the code under test).
 """
 
 from __future__ import annotations
@@ -75,17 +76,29 @@ def test_every_platform_fixture_covers_the_quick_cases() -> None:
 @pytest.mark.parametrize(("kind", "index"), CASES, ids=[f"{k}-{MOD.QUICK_CASES[i][0]}" for k, i in CASES])
 def test_evaluation_is_bit_identical_to_the_recorded_one(kind: str, index: int) -> None:
     here = IDENTITY / PLATFORM
-    if not (here / f"{kind}.json").exists():
-        known = ", ".join(sorted(p.name for p in IDENTITY.iterdir() if p.is_dir()))
-        settings = " --settings default" if kind == "default" else ""
-        code, script = REFERENCE[kind]
-        pytest.fail(
-            f"no {kind} identity fixture for this numeric platform {PLATFORM!r} (fixtures exist for: "
-            f"{known}). Record it from the reference code, not from the code under test: "
-            f"git worktree add /tmp/ref {code} && git show {script}:benchmarks/sim_perf_identity.py > /tmp/identity.py "
-            f"&& mkdir -p {here} && cd /tmp/ref && python /tmp/identity.py --record {here / (kind + '.json')} --quick{settings}"
-        )
-    ref = _fixture(here, kind)[index]
-    got = MOD.fingerprint(tuple(ref["case"]), kind)
-    assert len(got["frames"]) == len(ref["outcome"]["attempts"])
-    assert MOD.compare(ref, got) is None, MOD.compare(ref, got)
+    known = sorted(p for p in IDENTITY.iterdir() if p.is_dir() and (p / f"{kind}.json").exists())
+    # this platform's fixture; on a platform without one, every recorded platform's: floats
+    # equal to one of them bit for bit (every height map, grasp and final pose) can only come
+    # from code that computes what the reference computed
+    candidates = [here] if (here / f"{kind}.json").exists() else known
+    case = MOD.QUICK_CASES[index]
+    got = MOD.fingerprint(tuple(case), kind)
+    diffs = {}
+    for p in candidates:
+        ref = _fixture(p, kind)[index]
+        assert tuple(ref["case"]) == tuple(case)
+        assert len(got["frames"]) == len(ref["outcome"]["attempts"])
+        diffs[p.name] = MOD.compare(ref, got)
+    if any(d is None for d in diffs.values()):
+        return
+    if candidates == [here]:
+        pytest.fail(f"differs from this platform's ({PLATFORM}) fixture: {diffs[PLATFORM]}")
+    settings = " --settings default" if kind == "default" else ""
+    code, script = REFERENCE[kind]
+    pytest.fail(
+        f"no {kind} identity fixture for this numeric platform {PLATFORM!r}, and the evaluation matches none "
+        f"of the recorded platforms' ({diffs}). If the code is unchanged, record this platform's fixture "
+        f"from the reference code, not from the code under test: git worktree add /tmp/ref {code} && "
+        f"git show {script}:benchmarks/sim_perf_identity.py > /tmp/identity.py && mkdir -p {here} && "
+        f"cd /tmp/ref && python /tmp/identity.py --record {here / (kind + '.json')} --quick{settings}"
+    )
