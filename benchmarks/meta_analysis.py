@@ -31,7 +31,8 @@ DB) again, plus the target runs of that campaign.
 Prints Markdown tables (and writes them to ``--out``). Library code used: the product's reducer
 (``coordinator.meta.bounds.reduce_bounds``) with the product's seeds
 (``coordinator.meta.conditions.reduction_seed``), so the source boxes recomputed here equal the
-stored ones (checked).
+stored ones (checked) — for memories written since the seed derives from the runs' seeds
+(2026-12-21); the reducer of earlier memories was seeded from the run ids.
 """
 
 from __future__ import annotations
@@ -77,10 +78,11 @@ class Campaign:
             conf = json.loads(cfg[0])
             self.config = conf.get("campaign", conf)  # stored as {"campaign": ..., "format", "text"}
             runs = con.execute(
-                "SELECT run_id, object_name, condition, bounds, similar_object FROM runs "
+                "SELECT run_id, object_name, condition, bounds, similar_object, seed FROM runs "
                 "WHERE campaign_id = ? AND status = 'done' ORDER BY run_id", [campaign]).fetchall()
             self.runs = {r[0]: {"object": r[1], "condition": r[2],
-                                "bounds": json.loads(r[3]) if r[3] else None, "source": r[4]} for r in runs}
+                                "bounds": json.loads(r[3]) if r[3] else None, "source": r[4], "seed": r[5]}
+                         for r in runs}
             cols = ", ".join(NAMES)
             it = con.execute(
                 f"SELECT run_id, iteration, phase, score, {cols} FROM search_iterations "
@@ -104,6 +106,12 @@ class Campaign:
         finally:
             con.close()
 
+    def reduction_seed(self, runs: Sequence[str]) -> int:
+        """The product's reducer seed for these runs (from their objects and seeds)."""
+        from types import SimpleNamespace
+
+        return reduction_seed([SimpleNamespace(object_name=self.runs[r]["object"], seed=self.runs[r]["seed"]) for r in runs])
+
     def run_ids(self, obj: str, condition: str) -> list[str]:
         return [r for r, v in self.runs.items() if v["object"] == obj and v["condition"] == condition]
 
@@ -126,14 +134,14 @@ def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None
     ``reference="sample"``: the permutation-calibrated uniformity test (option of the reducer)."""
     x, y = c.xy(runs)
     return reduce_bounds(DEFAULT_SPACE.to_unit(x), y if scores is None else scores, DEFAULT_SPACE,
-                         rng=reduction_seed(runs) if rng is None else rng, source_runs=runs,
+                         rng=c.reduction_seed(runs) if rng is None else rng, source_runs=runs,
                          uniformity_reference=reference)
 
 
 def consensus(c: Campaign, runs: Sequence[str]) -> np.ndarray:
     """(9, 2) run-consensus box: the hull of the per-run reductions (one generator seeded with
     ``reduction_seed(runs)``, runs in id order), as ``reduce_bounds_per_run_for_object`` does."""
-    gen = np.random.default_rng(reduction_seed(runs))
+    gen = np.random.default_rng(c.reduction_seed(runs))
     return box_of(consensus_bounds([reduce(c, [r], rng=gen) for r in sorted(runs)]))
 
 

@@ -43,8 +43,9 @@ def main() -> None:
         cfg = m.get_campaign(a.campaign).config
         cfg = cfg.get("campaign", cfg)
         for src in cfg["known"]:
-            runs = choose_source_runs(m.list_runs(object_name=src), prefer_default=True)
-            c = reduce_bounds_per_run_for_object(m, src, rng=reduction_seed(runs), runs=runs)
+            recs = m.list_runs(object_name=src)
+            runs = choose_source_runs(recs, prefer_default=True)
+            c = reduce_bounds_per_run_for_object(m, src, rng=reduction_seed([r for r in recs if r.run_id in runs]), runs=runs)
             rec = c.to_record(src)
             rec = rec.model_copy(update={"method": "paper", "provenance": {
                 **rec.provenance, "experiment": "consensus stored as paper (benchmarks/meta_consensus_setup.py)"}})

@@ -25,7 +25,8 @@ condition       search space                                            initial 
 The meta-learner is anything with the methods of :class:`MetaLearner` (``coordinator.service``
 gives the memory-backed one); pure helpers here: :func:`choose_source_runs` (which of an object's
 finished runs feed its bounds reduction) and :func:`reduction_seed` (the reducer's Monte-Carlo
-seed, derived from those runs only, so a recomputation gives the stored result again).
+seed, derived from those runs' seeds only, so a recomputation, or a rerun of the campaign,
+gives the stored result again).
 """
 
 from __future__ import annotations
@@ -140,10 +141,16 @@ class MetaSetup:
         }
 
 
-def reduction_seed(source_runs: Sequence[str]) -> int:
-    """The bounds reducer's seed for a set of source runs: from their ids only (order-free), so
-    the same runs always give the same reduced bounds, whoever computes them and when."""
-    digest = hashlib.sha256("\n".join(sorted(source_runs)).encode()).digest()
+def reduction_seed(source_runs: Sequence[Any]) -> int:
+    """The bounds reducer's Monte-Carlo seed for a set of source runs (records with
+    ``object_name`` and ``seed``, e.g. ``memory.RunRecord``): from each run's object and BO seed
+    only, order-free. So the same runs always give the same reduced bounds, whoever computes them
+    and when, and **a rerun of a campaign with the same seed gives the same ones again**: a run's
+    seed derives from (campaign seed, run index), while its id carries the campaign id, which is
+    new at every submission (seeding from the ids made reruns differ wherever a DvdM p-value sat
+    near α)."""
+    keys = sorted(f"{r.object_name}:{int(r.seed)}" for r in source_runs)
+    digest = hashlib.sha256("\n".join(keys).encode()).digest()
     words = [int.from_bytes(digest[i : i + 4], "big") for i in range(0, 16, 4)]
     return int(np.random.SeedSequence(words).generate_state(1, dtype=np.uint32)[0] >> 1)
 

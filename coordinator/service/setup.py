@@ -201,7 +201,7 @@ class MemoryMetaLearner:
 
     def reduced_bounds(self, source: str, seed: int) -> Bounds:
         """The paper's reduced bounds of ``source`` (``seed`` is ignored: the reducer's seed
-        derives from the source runs, see :func:`coordinator.meta.conditions.reduction_seed`)."""
+        derives from the source runs' seeds, see :func:`coordinator.meta.conditions.reduction_seed`)."""
         return dict(self.source_bounds(source, "paper").bounds)
 
     def source_bounds(self, source: str, method: str = "paper") -> Any:
@@ -213,7 +213,9 @@ class MemoryMetaLearner:
         from coordinator.meta.bounds import BoundExtension, reduce_bounds_for_object, reduce_bounds_per_run_for_object
         from coordinator.meta.conditions import BoundsChoice, choose_source_runs, reduction_seed
 
-        runs = choose_source_runs(self._runs(source), prefer_default=method != "extension")
+        candidates = self._runs(source)
+        runs = choose_source_runs(candidates, prefer_default=method != "extension")
+        seed = reduction_seed([r for r in candidates if r.run_id in runs])
         if not runs:
             raise MetaLearningError(f"known object {source!r} has no finished run to reduce bounds from"
                                     + self._excluded_note(source))
@@ -224,7 +226,7 @@ class MemoryMetaLearner:
                 source_runs=tuple(stored.source_runs), n_total=stored.n_total, n_best=stored.n_best, reused=True,
             )
         if method == "consensus":
-            hull = reduce_bounds_per_run_for_object(self.store, source, rng=reduction_seed(runs), runs=runs)
+            hull = reduce_bounds_per_run_for_object(self.store, source, rng=seed, runs=runs)
             rec = hull.to_record(source)
             bid = self.store.put_reduced_bounds(rec)
             return BoundsChoice(
@@ -233,7 +235,7 @@ class MemoryMetaLearner:
                 provenance={"per_run_changed": [r.changed for r in hull.per_run]},
             )
         ext = BoundExtension(hard_limits=DEFAULT_SPACE) if method == "extension" else None
-        red = reduce_bounds_for_object(self.store, source, rng=reduction_seed(runs), runs=runs, extension=ext)
+        red = reduce_bounds_for_object(self.store, source, rng=seed, runs=runs, extension=ext)
         bid = self.store.put_reduced_bounds(red.to_record(source))
         return BoundsChoice(
             bounds=dict(red.space.bounds()), method=red.method, bounds_id=bid, source_runs=tuple(red.source_runs),

@@ -143,9 +143,16 @@ def test_choose_source_runs():
     assert choose_source_runs([R("r1", "running", None)]) == []
 
 
-def test_reduction_seed_depends_on_the_runs_only():
-    assert reduction_seed(["a", "b"]) == reduction_seed(["b", "a"]) != reduction_seed(["a", "c"])
-    assert 0 <= reduction_seed(["a"]) < 2**31
+def test_reduction_seed_depends_on_the_runs_seeds_only():
+    from types import SimpleNamespace as Run
+
+    a, b = Run(run_id="c1/r000", object_name="mug", seed=11), Run(run_id="c1/r001", object_name="mug", seed=12)
+    assert reduction_seed([a, b]) == reduction_seed([b, a]) != reduction_seed([a, Run(run_id="c1/r002", object_name="mug", seed=13)])
+    # a rerun of the campaign: new campaign id, so new run ids, the same run seeds -> the same seed
+    rerun = [Run(run_id="c2/r000", object_name="mug", seed=11), Run(run_id="c2/r001", object_name="mug", seed=12)]
+    assert reduction_seed(rerun) == reduction_seed([a, b])
+    assert reduction_seed([a]) != reduction_seed([Run(run_id="c1/r000", object_name="cup", seed=11)])
+    assert 0 <= reduction_seed([a]) < 2**31
 
 
 def test_campaign_meta_fields_are_validated():

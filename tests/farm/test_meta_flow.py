@@ -330,9 +330,10 @@ def test_consensus_condition_searches_the_hull_of_per_run_boxes(tmp_path):
         assert all(r.status == "done" for r in c.store.list_runs(campaign_id=cid))
         cons = runs["consensus"]
         assert cons.setup["bounds_method"] == "consensus" and cons.similar_object == "elbow_small"
-        known = sorted(r.run_id for r in c.store.list_runs(campaign_id=cid) if r.object_name == "elbow_small")
+        known_runs = [r for r in c.store.list_runs(campaign_id=cid) if r.object_name == "elbow_small"]
+        known = sorted(r.run_id for r in known_runs)
         # recomputed from the memory: each known run reduced alone, the hull of their boxes
-        ref = reduce_bounds_per_run_for_object(c.store, "elbow_small", rng=reduction_seed(known), runs=known)
+        ref = reduce_bounds_per_run_for_object(c.store, "elbow_small", rng=reduction_seed(known_runs), runs=known)
         assert len(ref.per_run) == 2 and sorted(ref.source_runs) == known
         assert flat(cons.bounds) == pytest.approx(flat(ref.space.bounds()))
         rec = c.store.latest_reduced_bounds("elbow_small", "consensus")
@@ -349,6 +350,32 @@ def test_consensus_condition_searches_the_hull_of_per_run_boxes(tmp_path):
     finally:
         c.close()
         c.store.close()
+
+
+def test_a_rerun_of_a_meta_campaign_learns_the_same_bounds_and_results(tmp_path):
+    """The same campaign file submitted again (a new campaign id, so new run ids) on a fresh memory
+    gives the same reduced bounds — the DvdM Monte-Carlo p-values included, which depend on the
+    reducer's seed — the same target bounds and the same results."""
+    got = []
+    for k in (1, 2):
+        disp = SmoothDispatcher(slots=3)
+        c = make(tmp_path / f"m{k}.duckdb", disp)
+        try:
+            cid, _ = c.submit(CONSENSUS_CAMPAIGN)
+            run_until_idle(c, disp)
+            rec = c.store.latest_reduced_bounds("elbow_small", "paper")
+            results = sorted((r.object_name, r.condition, r.final_mean, sorted(r.best_params.items()))
+                             for r in c.store.run_results() if r.campaign_id == cid)
+            targets = {cond: r.bounds for cond, r in target_runs(c, cid).items()}
+            prov = {k: v for k, v in rec.provenance.items() if k != "source_runs"}  # the ids differ, of course
+            got.append((cid, rec.source_runs, (rec.bounds, prov, targets, results)))
+        finally:
+            c.close()
+            c.store.close()
+    (cid1, runs1, same1), (cid2, runs2, same2) = got
+    assert cid1 != cid2 and set(runs1).isdisjoint(runs2)
+    assert any("p_dvdm" in p for p in same1[1]["params"])  # the Monte-Carlo p-values are compared
+    assert same1 == same2
 
 
 def test_consensus_with_too_few_iterations_per_run_aborts_the_run_with_the_reason(tmp_path):

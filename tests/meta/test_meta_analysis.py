@@ -32,7 +32,8 @@ def test_analysis_of_a_synthetic_campaign(tmp_path: Path) -> None:
         m.put_campaign(CampaignRecord(campaign_id="C1", name="synthetic", status="done",
                                       config={"known": ["src"], "objects": ["tgt"], "source": {"tgt": "src"}}))
         runs = sorted(src["none"])
-        m.put_reduced_bounds(reduce_bounds_for_object(m, "src", rng=reduction_seed(runs), runs=runs).to_record())
+        seed = reduction_seed([r for r in m.list_runs(object_name="src") if r.run_id in runs])
+        m.put_reduced_bounds(reduce_bounds_for_object(m, "src", rng=seed, runs=runs).to_record())
     ma = _load()
     text = ma.analyse(ma.Campaign(str(db), "C1"), [], n_perm=2)
     for sec in ("## A.", "## B.", "## C0.", "## C.", "## D.", "## E.", "## G.", "## H."):
