@@ -50,9 +50,9 @@ def test_demo_runs_the_meta_learning_campaign_and_exits_cleanly(tmp_path):
     # every thread of the farm was joined: none is left to end during interpreter exit (the pump
     # thread once dropped the last reference to the PointNet model there and aborted `farm demo`)
     assert [t.name for t in threading.enumerate() if t.name.startswith("bofarm-")] == []
-    # the memory was kept (given --db) and holds every evaluation: 4 runs x (6 + 4 + 2)
+    # the memory was kept (given --db) and holds every evaluation: 4 runs x (8 + 8 + 3)
     from memory import MemoryStore
 
     with MemoryStore.open(db, read_only=True) as store:
-        assert len(store.evaluations()) == 48
+        assert len(store.evaluations()) == 76
         assert store.latest_reduced_bounds("elbow_small") is not None
