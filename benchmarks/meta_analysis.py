@@ -133,6 +133,9 @@ def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None
     """The paper's reducer on ``runs`` (default bounds), seeded as the product seeds it;
     ``reference="sample"``: the permutation-calibrated uniformity test (option of the reducer)."""
     x, y = c.xy(runs)
+    if scores is None:  # the product's input order: by content (score, then p1..p9), not by run id
+        order = np.lexsort(tuple(x[:, k] for k in reversed(range(x.shape[1]))) + (y,))
+        x, y = x[order], y[order]
     return reduce_bounds(DEFAULT_SPACE.to_unit(x), y if scores is None else scores, DEFAULT_SPACE,
                          rng=c.reduction_seed(runs) if rng is None else rng, source_runs=runs,
                          uniformity_reference=reference)
@@ -140,9 +143,13 @@ def reduce(c: Campaign, runs: Sequence[str], *, scores: np.ndarray | None = None
 
 def consensus(c: Campaign, runs: Sequence[str]) -> np.ndarray:
     """(9, 2) run-consensus box: the hull of the per-run reductions (one generator seeded with
-    ``reduction_seed(runs)``, runs in id order), as ``reduce_bounds_per_run_for_object`` does."""
+    ``reduction_seed(runs)``, runs ordered by their data), as ``reduce_bounds_per_run_for_object`` does."""
+    def data_key(r: str) -> list[tuple[float, ...]]:
+        x, y = c.xy([r])
+        return sorted((float(s), *map(float, row)) for s, row in zip(y, x))
+
     gen = np.random.default_rng(c.reduction_seed(runs))
-    return box_of(consensus_bounds([reduce(c, [r], rng=gen) for r in sorted(runs)]))
+    return box_of(consensus_bounds([reduce(c, [r], rng=gen) for r in sorted(runs, key=data_key)]))
 
 
 def box_of(red: BoundsReduction | RunConsensus) -> np.ndarray:

@@ -324,6 +324,14 @@ def reduce_bounds(
         thresholds=thresholds, source_object=source_object, source_runs=tuple(source_runs))
 
 
+def _content_key(it: Any, names: Sequence[str]) -> tuple[Any, ...]:
+    """Order of search iterations by what they hold (score, then parameters), not by run id:
+    ids carry the campaign id, new at every submission, and the reducer's result depends on its
+    input order (ties among the best scores, the DvdM subset draws), so a campaign rerun must not
+    reorder it."""
+    return (float(it.score), *(float(it.params[n]) for n in names))
+
+
 def reduce_bounds_for_object(
     store: MemoryStore,
     object_name: str,
@@ -362,6 +370,7 @@ def reduce_bounds_for_object(
     space = SearchSpace.from_bounds(its[0].bounds)
     if set(space.names) != set(its[0].params):
         raise MetaLearningError(f"run bounds {list(space.names)} do not name the stored parameters")
+    its = sorted(its, key=lambda it: _content_key(it, space.names))
     raw = np.array([[it.params[n] for n in space.names] for it in its])
     u = space.to_unit(raw)
     bad = np.any((u < 0) | (u > 1), axis=1)
@@ -389,7 +398,8 @@ class RunConsensus(BaseModel):
 
     @property
     def source_runs(self) -> tuple[str, ...]:
-        return tuple(r for red in self.per_run for r in red.source_runs)
+        """Every run used, sorted by id (``per_run`` is in the reducer's order: by data)."""
+        return tuple(sorted(r for red in self.per_run for r in red.source_runs))
 
     @property
     def changed(self) -> list[str]:
@@ -438,17 +448,23 @@ def reduce_bounds_per_run_for_object(
     condition: str | None = None,
     **kwargs: Any,
 ) -> RunConsensus:
-    """:func:`reduce_bounds_for_object` on each of the object's runs alone (sorted by run id, one
-    generator seeded by ``rng`` used in that order), combined by :func:`consensus_bounds`.
+    """:func:`reduce_bounds_for_object` on each of the object's runs alone (ordered by their data,
+    not their ids, one generator seeded by ``rng`` used in that order), combined by
+    :func:`consensus_bounds`.
 
     Each run needs ``floor(keep_fraction N_run) >= min_best`` (e.g. 12 search iterations), else
     :class:`InsufficientDataError` names the run."""
     if condition is not None:
         of_condition = [r.run_id for r in store.list_runs(object_name=object_name) if r.condition == condition]
         runs = [r for r in of_condition if runs is None or r in runs]
-    ids = sorted({it.run_id for it in store.search_iterations(object_name, runs=runs)})
-    if not ids:
+    by_run: dict[str, list[Any]] = {}
+    for it in store.search_iterations(object_name, runs=runs):
+        by_run.setdefault(it.run_id, []).append(it)
+    if not by_run:
         raise InsufficientDataError(f"object {object_name!r} has no scored search iterations in the memory")
+    names = sorted(next(iter(by_run.values()))[0].params)
+    # runs in the order of their data, not of their ids (see _content_key)
+    ids = sorted(by_run, key=lambda r: [_content_key(it, names) for it in sorted(by_run[r], key=lambda it: _content_key(it, names))])
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     per_run = []
     for r in ids:

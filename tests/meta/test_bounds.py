@@ -253,3 +253,23 @@ def test_condition_picks_runs_with_one_set_of_bounds(tmp_path: Path) -> None:
         assert r.source_runs == tuple(ids["default"]) and r.source_space == DEFAULT_SPACE
         r = reduce_bounds_for_object(m, "src", rng=0, condition="reduced")
         assert r.source_runs == (rid,) and r.source_space["p1"].lo == -30.0
+
+
+def test_reduction_does_not_depend_on_how_run_ids_sort(tmp_path: Path) -> None:
+    """The same runs (same data) under other campaign ids: the reducer reads them in another id
+    order, yet gives the same bounds and the same statistics (pooled and per-run consensus). A
+    campaign rerun gets new ids; the reducer must not see them."""
+    from coordinator.meta.bounds import reduce_bounds_per_run_for_object
+
+    got = []
+    for first, second in (("a", "b"), ("c", "b")):  # the first campaign's runs sort before, then after
+        with MemoryStore.open(tmp_path / f"{first}.duckdb") as m:
+            fill(m, object_name="src", campaign_id=first, conditions=("default",), n_runs=2, seed=1)
+            fill(m, object_name="src", campaign_id=second, conditions=("default",), n_runs=2, seed=2)
+            pooled = reduce_bounds_for_object(m, "src", rng=3)
+            cons = reduce_bounds_per_run_for_object(m, "src", rng=3)
+            prov = {k: v for k, v in pooled.provenance().items() if k != "source_runs"}
+            per_run = sorted(json.dumps({"bounds": r.space.bounds(), "params": r.provenance()["params"]}, sort_keys=True)
+                             for r in cons.per_run)  # the Monte-Carlo p-values of each run's reduction
+            got.append((pooled.space.bounds(), json.dumps(prov, sort_keys=True), cons.space.bounds(), per_run))
+    assert got[0] == got[1]

@@ -66,10 +66,11 @@ def test_from_memory_store_and_record(tmp_path: Path) -> None:
     with MemoryStore.open(tmp_path / "m.duckdb") as m:
         ids = fill(m, n_runs=3, conditions=("default",))
         c = reduce_bounds_per_run_for_object(m, "src", rng=5)
-        assert [r.source_runs for r in c.per_run] == [(i,) for i in sorted(ids["default"])]
+        order = [r.source_runs[0] for r in c.per_run]  # ordered by their data, not by id
+        assert all(len(r.source_runs) == 1 for r in c.per_run) and sorted(order) == sorted(ids["default"])
         # each per-run box is reduce_bounds_for_object on that run with the shared generator
         gen = np.random.default_rng(5)
-        for red, run in zip(c.per_run, sorted(ids["default"])):
+        for red, run in zip(c.per_run, order):
             assert red.space == reduce_bounds_for_object(m, "src", rng=gen, runs=[run]).space
         for n in DEFAULT_SPACE.names:
             assert c.space[n].lo == min(r.space[n].lo for r in c.per_run)
