@@ -463,8 +463,11 @@ def reduce_bounds_per_run_for_object(
     if not by_run:
         raise InsufficientDataError(f"object {object_name!r} has no scored search iterations in the memory")
     names = sorted(next(iter(by_run.values()))[0].params)
-    # runs in the order of their data, not of their ids (see _content_key)
-    ids = sorted(by_run, key=lambda r: [_content_key(it, names) for it in sorted(by_run[r], key=lambda it: _content_key(it, names))])
+
+    def data_of(run_id: str) -> list[tuple[Any, ...]]:  # runs in the order of their data (see _content_key)
+        return sorted(_content_key(it, names) for it in by_run[run_id])
+
+    ids = sorted(by_run, key=data_of)
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     per_run = []
     for r in ids:
