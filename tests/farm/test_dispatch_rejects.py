@@ -161,7 +161,7 @@ def test_malformed_and_invalid_results_are_rejected_while_others_carry_on(farm: 
     # every scripted misbehaviour was rejected, in order, with a reason saying what was wrong
     for r, marker in zip(rogue_rej, expected, strict=False):
         assert marker in r.reason, (marker, r.reason)
-    assert len(rogue_rej) == len(expected) + 1
+    assert len(rogue_rej) == len(expected) + 1, [(r.attempt_id, r.reason) for r in rogue_rej]
     assert "duplicate" in rogue_rej[-1].reason  # the second copy of the applied reply
     # each scripted failure cost exactly one attempt; nothing was poisoned; w1 did the rest
     failed = [f for f in of(farm.seen, JobFailed) if not f.reason.startswith("worker lost")]
