@@ -156,7 +156,12 @@ def test_malformed_and_invalid_results_are_rejected_while_others_carry_on(farm: 
     rogue_done = [e for e in done if e.worker_id == "rogue"]
     assert len(rogue_done) == 1  # only the well-formed "twice" reply was applied, once
     rejected = of(farm.seen, ResultRejected)
-    rogue_rej = [r for r in rejected if r.worker_id == "rogue"]
+    # a job sent to the rogue just before it left fails as "worker lost", and the rogue's late
+    # reply to it is then rejected as superseded: correct, and a matter of timing (seen on a
+    # loaded machine), so those attempts are not counted
+    lost = {(f.job_id, f.attempt_id) for f in of(farm.seen, JobFailed) if f.reason.startswith("worker lost")}
+    assert all("superseded" in r.reason for r in rejected if (r.job_id, r.attempt_id) in lost)
+    rogue_rej = [r for r in rejected if r.worker_id == "rogue" and (r.job_id, r.attempt_id) not in lost]
     expected = [m for _, m in SCRIPT if m is not None]
     # every scripted misbehaviour was rejected, in order, with a reason saying what was wrong
     for r, marker in zip(rogue_rej, expected, strict=False):
