@@ -1,13 +1,19 @@
 """Quality of the BO engine on noisy 9-D problems, side by side with baselines.
 
-Three problem families in the default 9-D space (DEFAULT_SPACE bounds; each function is defined
+Four problem families in the default 9-D space (DEFAULT_SPACE bounds; each function is defined
 on the unit cube of that space and randomised per seed):
 
 - ``bump``: one Gaussian bump over 3 relevant parameters (the other 6 are irrelevant);
 - ``multimodal``: 5 bumps of heights 1.0 .. 0.6 over 5 relevant parameters (4 irrelevant) — the
   best one is narrow, the others wider;
 - ``corner``: the optimum near a corner of the box (each of 6 relevant coordinates at 0.03 or
-  0.97), an anisotropic bump, plus a weak slope in the other 3.
+  0.97), an anisotropic bump, plus a weak slope in the other 3 — a needle: only ~1.4 % of the box
+  (median over seeds) scores ``p >= 0.2``, against ~16 % for ``bump``;
+- ``corner_basin``: the same corner optimum (same draws per seed) with its curvatures scaled by
+  ``CORNER_BASIN_SCALE`` so that its basin is as large as ``bump``'s (median 15 % of the box at
+  ``p >= 0.2``): the family then differs from ``bump`` only in *where* the optimum is. Without
+  it no method's worst ``corner`` run leaves the floor (``p = 0.05``), so a worst-run comparison
+  on ``corner`` measures the needle, not the method.
 
 Observation: ``score = 100·Binomial(15, p(x))/15`` (maximised). Reported: the *true* score
 ``100·p(x)`` of the point each method returns. Budget: 30 search evaluations; BO then spends its 5
@@ -53,6 +59,9 @@ BUDGET = 30
 N_FINAL = 5
 
 Problem = Callable[[np.ndarray], float]  # unit-cube point (d,) -> success probability
+# corner_basin's curvature factor: the median over seeds 0-39 of the share of the box with
+# p >= 0.2 is then 0.154 (bump: 0.162; 20,000 uniform points a seed, `--basin-share` prints it)
+CORNER_BASIN_SCALE = 0.42
 
 
 def make_problem(family: str, seed: int) -> Problem:
@@ -78,11 +87,11 @@ def make_problem(family: str, seed: int) -> Problem:
             return float(0.05 + 0.9 * np.max(heights * np.exp(-z)))
 
         return p
-    if family == "corner":
+    if family in ("corner", "corner_basin"):
         rel = rng.choice(D, size=6, replace=False)
         others = np.setdiff1d(np.arange(D), rel)
         c = np.where(rng.random(6) < 0.5, 0.03, 0.97)
-        a = rng.uniform(2.0, 6.0, size=6)
+        a = rng.uniform(2.0, 6.0, size=6) * (CORNER_BASIN_SCALE if family == "corner_basin" else 1.0)
         slope = rng.uniform(-0.5, 0.5, size=others.size)
 
         def p(u: np.ndarray) -> float:
@@ -179,7 +188,7 @@ METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     "tpe": lambda p, s: run_optuna(p, s, "tpe"),
     "optuna_gp": lambda p, s: run_optuna(p, s, "gp"),
 }
-FAMILIES = ["bump", "multimodal", "corner"]
+FAMILIES = ["bump", "multimodal", "corner", "corner_basin"]
 CACHEABLE = ("random", "tpe", "optuna_gp")  # independent of the BO engine
 
 
@@ -214,6 +223,20 @@ def _cached_all(cache: dict[str, Any], m: str, families: list[str], seeds: list[
     return all(f"{m}/{f}/{s}" in cache["scores"] for f in families for s in seeds)
 
 
+def basin_share(family: str, seed: int, level: float = 0.2, n: int = 20_000) -> float:
+    """Share of the unit cube where ``p >= level`` (``n`` uniform points, a fixed stream)."""
+    prob = make_problem(family, seed)
+    U = np.random.default_rng(0).random((n, D))
+    return float(np.mean([prob(u) >= level for u in U]))
+
+
+def print_basin_shares(families: list[str], seeds: list[int]) -> None:
+    print(f"share of the box with p >= 0.2, over seeds {seeds[0]}..{seeds[-1]}: median / min / max")
+    for fam in families:
+        v = np.array([basin_share(fam, s) for s in seeds])
+        print(f"  {fam:<13} {np.median(v):.4f} / {v.min():.4f} / {v.max():.4f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -229,8 +252,14 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--families", nargs="+", default=FAMILIES, choices=FAMILIES)
     ap.add_argument("--json", type=Path, default=None, help="write every run's true score here")
+    ap.add_argument(
+        "--basin-share", action="store_true", help="print each family's basin share (p >= 0.2) and stop"
+    )
     args = ap.parse_args()
     seeds = list(range(args.seed_start, args.seed_start + (2 if args.quick else args.seeds)))
+    if args.basin_share:
+        print_basin_shares(args.families, seeds)
+        return
     cache = _load_cache(args.cache)
     try:
         import optuna  # noqa: F401

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-FAMILIES = ["bump", "multimodal", "corner"]
+FAMILIES = ["bump", "multimodal", "corner", "corner_basin"]
 
 
 def cell(v: np.ndarray) -> str:
@@ -34,20 +34,16 @@ def main() -> None:
     ap.add_argument("--paired", nargs=2, action="append", default=[], metavar=("A", "B"))
     args = ap.parse_args()
     rows: dict[str, dict[str, list[float]]] = {}
-    n_seeds: dict[str, int] = {}
     for path in args.results:
         doc = json.loads(path.read_text())
         for fam, per in doc["results"].items():
             for m, vals in per.items():
                 if args.pool and m in rows and fam in rows[m]:
                     rows[m][fam] += list(vals)
-                    if fam == FAMILIES[0]:
-                        n_seeds[m] += len(doc["seeds"])
                     continue
                 if m in rows and fam in rows[m] and path != args.results[0]:
                     continue
                 rows.setdefault(m, {})[fam] = list(vals)
-                n_seeds[m] = len(doc["seeds"])
     if args.cache is not None and args.seeds is not None:
         a, b = (int(x) for x in args.seeds.split("-"))
         scores = json.loads(args.cache.read_text())["scores"]
@@ -57,8 +53,8 @@ def main() -> None:
             per = {f: [scores.get(f"{m}/{f}/{s}") for s in range(a, b + 1)] for f in FAMILIES}
             if all(v is not None for vals in per.values() for v in vals):
                 rows[m] = per  # type: ignore[assignment]
-                n_seeds[m] = b - a + 1
     fams = [f for f in FAMILIES if any(f in r for r in rows.values())]
+    n_seeds = {m: max(len(v) for v in per.values()) for m, per in rows.items()}  # runs per family
     print("| method | seeds | " + " | ".join(f"{f} mean ± se / median / worst" for f in fams) + " | all mean ± se / median / worst |")
     print("|---" * (len(fams) + 3) + "|")
     for m, per in rows.items():
