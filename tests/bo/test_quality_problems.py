@@ -2,23 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "bo_quality.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("bo_quality", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.benchmark_scripts import load_benchmark
 
 
 def test_corner_basin_is_the_corner_optimum_with_a_basin_as_large_as_the_bumps() -> None:
-    q = _load()
+    q = load_benchmark("bo_quality")
     seeds = range(8)
     share = {f: np.median([q.basin_share(f, s, n=3000) for s in seeds]) for f in ("bump", "corner", "corner_basin")}
     assert share["corner"] < 0.05  # the needle

@@ -3,7 +3,6 @@ stored source box, and its numbers equal what the memory holds."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import duckdb
@@ -12,16 +11,9 @@ import numpy as np
 from coordinator.meta.bounds import reduce_bounds_for_object
 from coordinator.meta.conditions import reduction_seed
 from memory import CampaignRecord, MemoryStore
+from tests.benchmark_scripts import load_benchmark
 from tests.memory.synthetic import fill
 
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "meta_analysis.py"
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("meta_analysis", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_analysis_of_a_synthetic_campaign(tmp_path: Path) -> None:
@@ -34,7 +26,7 @@ def test_analysis_of_a_synthetic_campaign(tmp_path: Path) -> None:
         runs = sorted(src["none"])
         seed = reduction_seed([r for r in m.list_runs(object_name="src") if r.run_id in runs])
         m.put_reduced_bounds(reduce_bounds_for_object(m, "src", rng=seed, runs=runs).to_record())
-    ma = _load()
+    ma = load_benchmark("meta_analysis")
     text = ma.analyse(ma.Campaign(str(db), "C1"), [], n_perm=2)
     for sec in ("## A.", "## B.", "## C0.", "## C.", "## D.", "## E.", "## G.", "## H."):
         assert sec in text

@@ -19,29 +19,21 @@ fails and says how to record one (from the reference commits, never from the cod
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
+from tests.benchmark_scripts import load_benchmark
+
 HERE = Path(__file__).resolve().parent
-SCRIPT = HERE.parents[2] / "benchmarks" / "sim_perf_identity.py"
 IDENTITY = HERE / "data" / "identity"
 #: per fixture kind: the commit whose simulator is the code of record, and the commit whose
 #: identity script records it (the script came after 7cd1870; its first version fits that tree)
 REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7")}
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("sim_perf_identity", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(mod)
-    return mod
-
-
-MOD = _script()
+MOD = load_benchmark("sim_perf_identity")
 PLATFORM = MOD.numeric_platform()
 CASES = [(kind, i) for kind in REFERENCE for i in range(len(MOD.QUICK_CASES))]
 
