@@ -11,9 +11,9 @@ on the unit cube of that space and randomised per seed):
   (median over seeds) scores ``p >= 0.2``, against ~16 % for ``bump``;
 - ``corner_basin``: the same corner optimum (same draws per seed) with its curvatures scaled by
   ``CORNER_BASIN_SCALE`` so that its basin is as large as ``bump``'s (median 15 % of the box at
-  ``p >= 0.2``): the family then differs from ``bump`` only in *where* the optimum is. Without
-  it no method's worst ``corner`` run leaves the floor (``p = 0.05``), so a worst-run comparison
-  on ``corner`` measures the needle, not the method.
+  ``p >= 0.2``): the family then differs from ``bump`` only in *where* the optimum is. On
+  ``corner`` every method's worst run stays at the floor (``p = 0.05``), so a worst-run
+  comparison there measures the needle, not the method.
 
 Observation: ``score = 100·Binomial(15, p(x))/15`` (maximised). Reported: the *true* score
 ``100·p(x)`` of the point each method returns. Budget: 30 search evaluations; BO then spends its 5
