@@ -23,7 +23,9 @@ observed point (random search, Optuna TPE and GP samplers, 30 trials each).
 Methods: ``bo`` (the defaults: Picheny's EQI fed the noisy-observation sd, our Matérn-3/2
 product GP fitted by MAP with the weak priors of docs/bo.md, the version-3 infill search),
 ``bo_mlrmbo`` (the same with mlrMBO's τ-for-τ² formula), ``bo_sklearn`` (the same with the
-sklearn ARD Matérn kernel and its own ML fit); ``*_infill_v2`` and every other BO row use the
+sklearn ARD Matérn kernel and its own ML fit), ``bo_ei`` (the same as ``bo`` with expected
+improvement of the latent process in place of EQI: ``infill_criterion="ei"``, not the paper's
+criterion); ``*_infill_v2`` and every other BO row use the
 infill search before version 3 (``INFILL_V2``, the settings their documented figures came
 from): ``bo_ml`` / ``bo_ml_mlrmbo`` (the paper's maximum-likelihood fit, the defaults before the
 MAP change; ``bo_ml_mlrmbo`` is the full mlrMBO setting), ``*_latent_sd`` (EQI on the latent
@@ -168,6 +170,8 @@ METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V3),
     "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V3),
     "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy", **INFILL_V3),
+    # not the paper's criterion: expected improvement of the latent process below EQI's q_min
+    "bo_ei": lambda p, s: run_bo(p, s, infill_criterion="ei", eqi_sd="noisy", **MAP, **INFILL_V3),
     # the rows below use the infill search before version 3 (their documented figures)
     "bo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V2),
     "bo_mlrmbo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V2),

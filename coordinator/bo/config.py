@@ -57,6 +57,12 @@ class BOConfig(BaseModel):
         "observation, as algorithms.md pins and mlrMBO passes it) or 'latent' (the kriging sd of "
         "the latent function, s_n in Picheny 2013)",
     )
+    infill_criterion: Literal["eqi", "ei"] = Field(
+        "eqi",
+        description="'eqi' (the paper's Expected Quantile Improvement, default) or 'ei': expected "
+        "improvement of the latent function (its sd, whatever eqi_sd says) below EQI's q_min — "
+        "not the paper's criterion; see docs/bo.md for what it measured",
+    )
     kernel: Kernel = "matern32"
     failure_policy: FailurePolicy = "repropose"
     max_failures: int = Field(10, ge=0, description="abort the run after more failures than this")

@@ -13,6 +13,8 @@ Pure functions over a posterior (``mu``, ``s`` arrays of the same shape), minimi
 
 :func:`log_eqi` is the same criterion on a log scale, computed without underflow (for the
 CMA-ES ranking, where EQI underflows to 0 far from the data and every such point would tie).
+:func:`log_ei` is plain expected improvement below ``q_min`` on the same log scale, an
+alternative criterion (``BOConfig.infill_criterion = "ei"``), not the paper's.
 """
 
 from __future__ import annotations
@@ -118,6 +120,20 @@ def log_eqi(
     m_q, s_q = quantile_moments(mu, s_safe, tau2, beta, variant)
     u = (q_min - m_q) / s_q
     return np.where(small, -np.inf, np.log(s_q) + _log_h(u))
+
+
+def log_ei(mu: np.ndarray, s: np.ndarray, q_min: float) -> np.ndarray:
+    """``log EI``: log of ``E[max(q_min − Y, 0)]``, ``Y ~ N(mu, s²)`` (−inf where ``s < 1e-6``).
+
+    ``EI = s·h(u)`` with ``u = (q_min − mu)/s`` and ``h(u) = uΦ(u) + φ(u)``; ``s`` is meant to be
+    the sd of the *latent* function (``BOConfig.infill_criterion = "ei"``), ``q_min`` the same
+    threshold as EQI's. Not the paper's criterion: an alternative offered beside EQI.
+    """
+    s = np.asarray(s, dtype=float)
+    small = s < S_MIN
+    s_safe = np.where(small, 1.0, s)
+    u = (q_min - np.asarray(mu, dtype=float)) / s_safe
+    return np.where(small, -np.inf, np.log(s_safe) + _log_h(u))
 
 
 class EQI:

@@ -22,19 +22,21 @@ import numpy as np
 
 from coordinator.bo.config import ALLOWED_TRANSITIONS, BOConfig, Phase, Proposal, RunResult
 from coordinator.bo.design import maximin_lhs
-from coordinator.bo.eqi import log_eqi, quantile_min
+from coordinator.bo.eqi import log_ei, log_eqi, quantile_min
 from coordinator.bo.gp import GPPrior, MaternProductGP, SklearnARDGP
 from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
 from shared.space import SearchSpace
 
-STATE_VERSION = 3
+STATE_VERSION = 4
 # Config fields added since an older state version, with the value a run of that version used:
 # a restored run keeps behaving as it did (version 2 made the MAP fit the default; version 3 the
-# cheaper infill search: one IPOP restart, clipping, a 5 % plateau). A version-v state holds none of the fields added after v.
+# cheaper infill search: one IPOP restart, clipping, a 5 % plateau; version 4 added the EI
+# option, EQI staying the default). A version-v state holds none of the fields added after v.
 _ADDED_CONFIG: dict[int, dict[str, Any]] = {
     2: {"gp_fit": "ml", "cma_snap_bounds": 0.0},
     3: {"cma_restart_only_best": False},  # and cma_max_resampling / cma_tol_fun: stored since v1
+    4: {"infill_criterion": "eqi"},
 }
 _BLAS: list[Any] = []  # lazily created threadpoolctl controller (a cache of library handles)
 
@@ -324,6 +326,9 @@ class BORun:
                 model = gp.condition(np.vstack([U, BU]), np.concatenate([y, by]))
 
             def crit(Xc: np.ndarray, model: Any = model) -> np.ndarray:
+                if self.config.infill_criterion == "ei":
+                    mu, s = model.predict(Xc)  # EI of the latent process: s_n² = s² − τ²
+                    return log_ei(mu, np.sqrt(np.maximum(s * s - tau2, 0.0)), q_min)
                 mu, s = posterior(model, Xc)
                 return log_eqi(mu, s, q_min, tau2, self.config.beta, self.config.eqi_variant)
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from coordinator.bo.eqi import EQI, eqi, log_eqi, quantile_min, quantile_moments, z_of_beta
+from coordinator.bo.eqi import EQI, eqi, log_ei, log_eqi, quantile_min, quantile_moments, z_of_beta
 
 
 def test_z_of_beta() -> None:
@@ -87,3 +87,19 @@ def test_quantile_min_and_object() -> None:
     crit = EQI(q_min=-0.55, tau2=1e-4)
     assert float(crit(np.array([-0.6]), np.array([0.1]))[0]) == pytest.approx(0.06698, abs=1e-5)
     assert float(np.exp(crit.log(np.array([-0.6]), np.array([0.1]))[0])) == pytest.approx(0.06698, abs=1e-5)
+
+
+def test_log_ei_hand_value_and_tails() -> None:
+    # μ = −0.6, s = 0.1, q_min = −0.55: u = 0.5, h(u) = 0.5·Φ(0.5) + φ(0.5) = 0.34573 + 0.35207
+    # = 0.69780, EI = s·h = 0.069780
+    got = float(np.exp(log_ei(np.array([-0.6]), np.array([0.1]), -0.55)[0]))
+    assert got == pytest.approx(0.069780, abs=5e-6)
+    # far below the threshold EI underflows; log EI stays finite and decreasing, and matches
+    # the direct formula where that is representable
+    mu = np.array([-0.6, 0.0, 1.0, 10.0, 100.0])
+    v = log_ei(mu, np.full(5, 0.1), -0.55)
+    assert np.all(np.isfinite(v)) and np.all(np.diff(v) < 0)
+    u = (-0.55 - mu[1]) / 0.1
+    direct = 0.1 * (u * 0.5 * (1 + math.erf(u / math.sqrt(2))) + math.exp(-u * u / 2) / math.sqrt(2 * math.pi))
+    assert v[1] == pytest.approx(math.log(direct), rel=1e-9)
+    assert log_ei(np.array([0.0]), np.array([1e-7]), -0.55)[0] == -np.inf

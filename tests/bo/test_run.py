@@ -352,7 +352,7 @@ def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
     _drive(ref, trace, snaps, 1)
     new_fields = {"gp_fit", "gp_theta_prior_loc", "gp_theta_prior_scale", "gp_noise_prior_loc",
                   "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds",
-                  "cma_restart_only_best"}
+                  "cma_restart_only_best", "infill_criterion"}
     pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
     old = json.loads(snap)
     old["version"] = 1
@@ -384,6 +384,7 @@ def test_version_2_state_keeps_its_infill_search() -> None:
     old = json.loads(snap)
     old["version"] = 2
     del old["config"]["cma_restart_only_best"]
+    del old["config"]["infill_criterion"]
     run = BORun.from_state(old)
     assert run.config.cma_restart_only_best is False
     assert (run.config.cma_max_resampling, run.config.cma_tol_fun) == (5, 0.01)
@@ -407,3 +408,43 @@ def test_map_default_differs_from_ml_and_is_recorded() -> None:
     assert runs["map"][1]["config"]["gp_fit"] == "map" and runs["ml"][1]["config"]["gp_fit"] == "ml"
     assert runs["map"][0][:8] == runs["ml"][0][:8]  # the same initial design
     assert runs["map"][0] != runs["ml"][0]  # different infill proposals
+
+
+def test_version_3_state_restores_with_eqi() -> None:
+    """A state saved before the EI option (version 3, no infill_criterion) runs EQI, as it did;
+    such a state holding the field is refused."""
+    ref = BORun(SPACE3, BOConfig(**FAST), seed=8)
+    trace: list[Any] = []
+    snaps: list[tuple[int, str]] = []
+    _drive(ref, trace, snaps, 1)
+    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
+    old = json.loads(snap)
+    old["version"] = 3
+    del old["config"]["infill_criterion"]
+    run = BORun.from_state(old)
+    assert run.config.infill_criterion == "eqi"
+    rest: list[Any] = []
+    _drive(run, rest, None, 1)
+    assert rest == trace[pos:]
+    with pytest.raises(BOError, match="version-3"):
+        BORun.from_state({**old, "config": {**old["config"], "infill_criterion": "ei"}})
+
+
+def test_ei_criterion_proposes_otherwise_and_resumes_bit_exact() -> None:
+    """infill_criterion="ei" changes the infill proposals (not the design), is recorded in the
+    state, and a run restored after any tell continues exactly like the uninterrupted one."""
+    runs = {}
+    for crit in ("eqi", "ei"):
+        run = BORun(SPACE3, BOConfig(**FAST, infill_criterion=crit), seed=2)
+        trace: list[Any] = []
+        snaps: list[tuple[int, str]] = []
+        _drive(run, trace, snaps, 1)
+        runs[crit] = (trace, run.to_state(), snaps)
+    assert runs["ei"][1]["config"]["infill_criterion"] == "ei"
+    assert runs["ei"][0][:8] == runs["eqi"][0][:8]  # the same initial design
+    assert runs["ei"][0] != runs["eqi"][0]
+    trace, _, snaps = runs["ei"]
+    for pos, snap in snaps[:: max(1, len(snaps) // 6)]:
+        rest: list[Any] = []
+        _drive(BORun.from_state(json.loads(snap)), rest, None, 1)
+        assert rest == trace[pos:]
