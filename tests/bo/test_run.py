@@ -342,21 +342,28 @@ def test_constant_objective_still_explores_and_finishes(kernel: str) -> None:
     assert len(set(search)) == len(search)
 
 
-def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
-    """A state saved before the MAP default (version 1, no gp_* / cma_snap_bounds fields) is
-    restored with the fit it ran with, and continues exactly like that (ML) run."""
-    cfg = BOConfig(**FAST, gp_fit="ml", cma_restart_only_best=False)
-    ref = BORun(SPACE3, cfg, seed=4)
+def _older_state(cfg: BOConfig, seed: int, version: int, drop: set[str]) -> tuple[list[Any], int, dict[str, Any]]:
+    """A run's trace, and its first infill-phase state rewritten as a version-``version`` state
+    (config fields ``drop`` removed, as that version never wrote them), with the trace position."""
+    ref = BORun(SPACE3, cfg, seed=seed)
     trace: list[Any] = []
     snaps: list[tuple[int, str]] = []
     _drive(ref, trace, snaps, 1)
+    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
+    old = json.loads(snap)
+    old["version"] = version
+    old["config"] = {k: v for k, v in old["config"].items() if k not in drop}
+    return trace, pos, old
+
+
+def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
+    """A state saved before the MAP default (version 1, no gp_* / cma_snap_bounds fields) is
+    restored with the fit it ran with, and continues exactly like that (ML) run."""
     new_fields = {"gp_fit", "gp_theta_prior_loc", "gp_theta_prior_scale", "gp_noise_prior_loc",
                   "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds",
                   "cma_restart_only_best", "infill_criterion"}
-    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
-    old = json.loads(snap)
-    old["version"] = 1
-    old["config"] = {k: v for k, v in old["config"].items() if k not in new_fields}
+    cfg = BOConfig(**FAST, gp_fit="ml", cma_restart_only_best=False)
+    trace, pos, old = _older_state(cfg, 4, 1, new_fields)
     run = BORun.from_state(old)
     assert run.config.gp_fit == "ml" and run.config.cma_snap_bounds == 0.0
     rest: list[Any] = []
@@ -376,15 +383,7 @@ def test_version_2_state_keeps_its_infill_search() -> None:
     cma_tol_fun stored with the old defaults 5 and 0.01) continues with the infill search it ran
     with, exactly like that run."""
     cfg = BOConfig(**FAST, cma_restart_only_best=False, cma_max_resampling=5, cma_tol_fun=0.01)
-    ref = BORun(SPACE3, cfg, seed=6)
-    trace: list[Any] = []
-    snaps: list[tuple[int, str]] = []
-    _drive(ref, trace, snaps, 1)
-    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
-    old = json.loads(snap)
-    old["version"] = 2
-    del old["config"]["cma_restart_only_best"]
-    del old["config"]["infill_criterion"]
+    trace, pos, old = _older_state(cfg, 6, 2, {"cma_restart_only_best", "infill_criterion"})
     run = BORun.from_state(old)
     assert run.config.cma_restart_only_best is False
     assert (run.config.cma_max_resampling, run.config.cma_tol_fun) == (5, 0.01)
@@ -413,14 +412,7 @@ def test_map_default_differs_from_ml_and_is_recorded() -> None:
 def test_version_3_state_restores_with_eqi() -> None:
     """A state saved before the EI option (version 3, no infill_criterion) runs EQI, as it did;
     such a state holding the field is refused."""
-    ref = BORun(SPACE3, BOConfig(**FAST), seed=8)
-    trace: list[Any] = []
-    snaps: list[tuple[int, str]] = []
-    _drive(ref, trace, snaps, 1)
-    pos, snap = next((p, s) for p, s in snaps if json.loads(s)["phase"] == "infill")
-    old = json.loads(snap)
-    old["version"] = 3
-    del old["config"]["infill_criterion"]
+    trace, pos, old = _older_state(BOConfig(**FAST), 8, 3, {"infill_criterion"})
     run = BORun.from_state(old)
     assert run.config.infill_criterion == "eqi"
     rest: list[Any] = []
