@@ -6,8 +6,9 @@ of docs/objects.md), 3 runs each, condition ``none``, budget 10 + 20 + 5, 15 att
 same campaign seed, so run ``i`` of every campaign has the same BO seed, the same initial design
 and the same evaluation seeds (docs/campaigns.md, "Runs, ids and seeds"): the campaigns differ
 only from the first infill point on (``design_only`` draws a 30-point design instead, so it
-shares only the evaluation seeds with the others). ``table --db FILE`` reads the finished runs from the memory
-and prints, per criterion, the mean / median / worst of the runs' results (``final_mean``: the
+shares only the evaluation seeds with the others). ``table --db FILE [--db FILE ...]`` reads the
+finished runs from the memory (several files, one campaign seed each, are pooled) and prints,
+per arm, the mean / median / worst of the runs' results (``final_mean``: the
 mean of the 5 final evaluations, 75 grasp attempts) and the paired difference to EQI::
 
     python benchmarks/criterion_sim.py write /tmp/crit
@@ -101,10 +102,14 @@ def load(db: Path) -> dict[str, dict[tuple[str, str], float]]:
     return out
 
 
-def table(db: Path) -> None:
-    res = load(db)
+def table(dbs: list[Path]) -> None:
+    """The table over one or more memory files (one seed each; their runs are pooled)."""
+    res: dict[str, dict[tuple[int, str, str], float]] = {}
+    for i, db in enumerate(dbs):
+        for label, per in load(db).items():
+            res.setdefault(label, {}).update({(i, *k): v for k, v in per.items()})
     if BASELINE not in res:
-        raise SystemExit(f"{db}: no finished EQI campaign (criterion {BASELINE!r}) to pair with")
+        raise SystemExit(f"{', '.join(map(str, dbs))}: no finished EQI campaign (criterion {BASELINE!r}) to pair with")
     base = res[BASELINE]
     print("| criterion | runs | mean ± se | median | worst | paired − EQI | better / worse |")
     print("|---|---|---|---|---|---|---|")
@@ -122,12 +127,12 @@ def table(db: Path) -> None:
             paired += " | –"
         print(f"| `{label}` | {v.size} | {cells} | {paired} |")
     print("\nper object, mean of the runs:")
-    objs = sorted({o for per in res.values() for _, o in per})
+    objs = sorted({o for per in res.values() for *_, o in per})
     labels = sorted(res, key=lambda lab: lab != BASELINE)
     print("| object | " + " | ".join(labels) + " |")
     print("|---" * (len(labels) + 1) + "|")
     for o in objs:
-        cells = [np.mean([m for (_, ob), m in res[lab].items() if ob == o]) for lab in labels]
+        cells = [np.mean([m for (*_, ob), m in res[lab].items() if ob == o]) for lab in labels]
         print(f"| {o} | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
 
 
@@ -138,8 +143,8 @@ def main() -> None:
     w.add_argument("out", type=Path)
     w.add_argument("--seed", type=int, default=61)
     w.add_argument("--runs", type=int, default=3)
-    t = sub.add_parser("table", help="the paired table from a memory file")
-    t.add_argument("--db", type=Path, required=True)
+    t = sub.add_parser("table", help="the paired table from memory files (one per campaign seed)")
+    t.add_argument("--db", type=Path, action="append", required=True, help="repeat to pool seeds")
     args = ap.parse_args()
     if args.cmd == "write":
         write(args.out, args.seed, args.runs)

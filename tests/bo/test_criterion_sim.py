@@ -54,7 +54,7 @@ def test_paired_table_from_a_memory_file(tmp_path: Path, capsys: pytest.CaptureF
         "a": ({"infill_criterion": "eqi", "eqi_sd": "noisy"}, 61, [40.0, 50.0, 60.0, 20.0]),
         "b": ({"infill_criterion": "ei", "eqi_sd": "noisy"}, 61, [44.0, 46.0, 70.0, 30.0]),
     })
-    cs.table(db)
+    cs.table([db])
     out = capsys.readouterr().out
     # EI − EQI per pair: +4, −4, +10, +10 -> mean +5.0, sd 6.63, se 3.32; better 3, worse 1
     assert "| `ei` | 4 | 47.5 ± 8.3 | 45.0 | 30.0 | +5.0 ± 3.3 (4 pairs) | 3 / 1 |" in out
@@ -66,4 +66,14 @@ def test_campaigns_of_other_seeds_do_not_pair(tmp_path: Path) -> None:
     db = tmp_path / "m.duckdb"
     _memory(db, {"a": ({"infill_criterion": "eqi"}, 61, [40.0]), "b": ({"infill_criterion": "ei"}, 62, [41.0])})
     with pytest.raises(SystemExit, match="different seeds"):
-        cs.table(db)
+        cs.table([db])
+
+
+def test_memory_files_of_two_seeds_pool(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    one, two = tmp_path / "s61.duckdb", tmp_path / "s62.duckdb"
+    _memory(one, {"a": ({"infill_criterion": "eqi"}, 61, [40.0, 50.0]), "b": ({"infill_criterion": "ei"}, 61, [42.0, 49.0])})
+    _memory(two, {"a": ({"infill_criterion": "eqi"}, 62, [30.0, 60.0]), "b": ({"infill_criterion": "ei"}, 62, [36.0, 60.0])})
+    cs.table([one, two])
+    out = capsys.readouterr().out
+    # differences +2, -1, +6, 0 over the 4 pairs of both files
+    assert "| `ei` | 4 | 46.8 ± 5.2 | 45.5 | 36.0 | +1.8 ± 1.5 (4 pairs) | 2 / 1 |" in out
