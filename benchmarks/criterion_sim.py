@@ -17,8 +17,8 @@ mean of the 5 final evaluations, 75 grasp attempts) and the paired difference to
     for f in /tmp/crit/*.yaml; do farm submit $f --connect tcp/127.0.0.1:7471; done
     python benchmarks/criterion_sim.py table --db crit.duckdb
 
-A criterion is read from each campaign's stored settings (``bo.infill_criterion``,
-``bo.eqi_sd``), not from its name. Figures: docs/bo.md ("On the simulator").
+The arm is read from each campaign's stored settings (``budget.n_infill``,
+``bo.infill_criterion``, ``bo.eqi_sd``), not from its name. Figures: docs/bo.md ("On the simulator").
 """
 
 from __future__ import annotations
@@ -83,19 +83,23 @@ def write(out: Path, seed: int, runs: int) -> None:
 
 
 def load(db: Path) -> dict[str, dict[tuple[str, str], float]]:
-    """``{criterion: {(run index, object): final_mean}}`` of the finished runs."""
+    """``{arm: {(run index, object): final_mean}}`` of the finished runs."""
     con = duckdb.connect(str(db), read_only=True)
     rows = con.execute(
         "SELECT c.config, split_part(r.run_id, '/', 2), r.object_name, r.final_mean "
         "FROM run_results r JOIN campaigns c USING (campaign_id)"
     ).fetchall()
+    con.close()
     out: dict[str, dict[tuple[str, str], float]] = {}
     seeds: dict[str, int] = {}
     for config, run, obj, mean in rows:
         cfg = json.loads(config)["campaign"]  # the coordinator stores {campaign, format, text}
         label = label_of(cfg)
         if seeds.setdefault(label, cfg["seed"]) != cfg["seed"] or (run, obj) in out.get(label, {}):
-            raise SystemExit(f"{db}: two campaigns of criterion {label!r}; keep one per criterion")
+            raise SystemExit(
+                f"{db}: two campaigns of arm {label!r}; keep one per arm in a file (another seed "
+                "goes in its own memory file: pool them with --db repeated)"
+            )
         out.setdefault(label, {})[(run, obj)] = float(mean)
     if len(set(seeds.values())) > 1:
         raise SystemExit(f"{db}: the campaigns have different seeds {seeds}; they do not pair")
@@ -109,9 +113,9 @@ def table(dbs: list[Path]) -> None:
         for label, per in load(db).items():
             res.setdefault(label, {}).update({(i, *k): v for k, v in per.items()})
     if BASELINE not in res:
-        raise SystemExit(f"{', '.join(map(str, dbs))}: no finished EQI campaign (criterion {BASELINE!r}) to pair with")
+        raise SystemExit(f"{', '.join(map(str, dbs))}: no finished EQI campaign (arm {BASELINE!r}) to pair with")
     base = res[BASELINE]
-    print("| criterion | runs | mean ± se | median | worst | paired − EQI | better / worse |")
+    print("| arm | runs | mean ± se | median | worst | paired − EQI | better / worse |")
     print("|---|---|---|---|---|---|---|")
     for label, per in sorted(res.items(), key=lambda kv: kv[0] != BASELINE):
         keys = sorted(per)
