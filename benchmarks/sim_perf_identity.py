@@ -8,10 +8,11 @@ every attempt as exact hex floats, and the final pose of every heap object as he
 covers the physics). Record on the reference tree, then compare on the changed tree:
 
     cd /work/main && python /path/to/benchmarks/sim_perf_identity.py --record /tmp/ref.json [--quick]
-    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default]
+    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default|v3]
 
-The evaluations use ``SimSettings.legacy()`` (the old default, which every recorded reference
-was made with) unless ``--settings default`` asks for today's ``SimSettings()``.
+The evaluations use ``SimSettings.legacy()`` (version 2's old default, which every recorded
+reference was made with) unless ``--settings default`` asks for version 2's later default
+``SimSettings(sim_version=2)`` or ``--settings v3`` for today's ``SimSettings()`` (version 3).
 
 The script imports the simulator of the current working directory (``sys.path[0] = cwd``), so
 the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
@@ -74,13 +75,15 @@ def point(index: int) -> dict[str, float]:
 def numeric_platform() -> str:
     """The float code paths this process's numpy and BLAS take, e.g. ``x86_64-avx2-openblas_Haswell``:
     the machine, numpy's widest SIMD level in use (``avx512`` when its AVX-512 (SKX) kernels
-    run, else ``avx2`` / ``baseline``) and the BLAS library with the kernel set it picked for
+    run, ``avx512_icl`` when the Ice Lake-level ones do, else ``avx2`` / ``baseline``) and the BLAS library with the kernel set it picked for
     this CPU (threadpoolctl; ``blas_unknown`` without it)."""
     import platform
 
     from numpy._core._multiarray_umath import __cpu_features__ as cpu
 
     simd = "avx512" if cpu.get("AVX512_SKX") else "avx2" if cpu.get("AVX2") else "baseline"
+    if cpu.get("AVX512_ICL"):  # Ice Lake-level AVX-512 (e.g. AMD Zen 4): other kernels, other last bits
+        simd = "avx512_icl"
     try:
         from threadpoolctl import threadpool_info
     except ImportError:
@@ -95,9 +98,15 @@ def _hex(xs) -> list[str]:
     return [float(x).hex() for x in xs]
 
 
-#: the settings an identity run uses: ``legacy`` (the old default, which the recorded
-#: references were made with; ``SimSettings.legacy()``) or ``default`` (today's ``SimSettings()``)
-SETTINGS = {"legacy": SimSettings.legacy, "default": SimSettings}
+def _v2_default(**overrides: object) -> SimSettings:
+    return SimSettings(**{"sim_version": 2, **overrides})
+
+
+#: the settings an identity run uses: ``legacy`` (simulator version 2's old default, which the
+#: first references were made with; ``SimSettings.legacy()``), ``default`` (version 2's default
+#: since its cheaper physics: ``SimSettings(sim_version=2)``) or ``v3`` (today's ``SimSettings()``,
+#: simulator version 3)
+SETTINGS = {"legacy": SimSettings.legacy, "default": _v2_default, "v3": SimSettings}
 
 
 def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "legacy") -> dict:

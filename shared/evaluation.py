@@ -12,7 +12,7 @@ import json
 import math
 from enum import Enum
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 #: Settings added after the first results of simulator version 2, each with the value that
@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 #: the fingerprint they always had (``2aaaeaede8370ce1`` for the old default), and
 #: :meth:`SimSettings.from_stored` reads settings stored before the field existed as this value.
 LEGACY_VALUES: dict[str, object] = {
+    "sim_version": 2,
     "resettle_max_s": 0.6,
     "settle_check_steps": 6,
     "freeze_when_clear": False,
@@ -39,6 +40,10 @@ class SimSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
+    sim_version: int = Field(
+        3, ge=2, le=3,
+        description="simulator version: 3 (default) = the friction-limited grasp hold and the fitting, "
+        "centring grasp pipeline; 2 = the first simulator (its results stay readable and reproducible)")
     attempts: int = Field(15, ge=1, le=1000, description="grasp attempts per evaluation")
     n_instances: int = Field(10, ge=1, le=100, description="objects in the heap")
     dt: float = Field(1.0 / 120.0, gt=0, le=0.05, description="physics time step (s)")
@@ -64,6 +69,13 @@ class SimSettings(BaseModel):
         False,
         description="freeze the rest of the heap during the lift as soon as the gripper and the load are "
         "above it (instead of at the end of the lift); measured, not worth it: off by default, as before")
+
+    @model_validator(mode="after")
+    def _version_options(self) -> SimSettings:
+        if self.freeze_when_clear and self.sim_version >= 3:
+            raise ValueError("freeze_when_clear is an option of simulator version 2 only (set sim_version: 2, "
+                             "or leave it out)")
+        return self
 
     @classmethod
     def legacy(cls, **overrides: object) -> SimSettings:

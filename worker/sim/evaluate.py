@@ -16,7 +16,8 @@ from shared.errors import EvaluationError, SearchSpaceError, UnknownObjectError
 from shared.evaluation import AttemptOutcome, AttemptStatus, EvalOutcome, EvalRequest, EvalStatus, SimSettings
 from shared.objects import ObjectSpec
 from worker.sim.assets import prepare_assets
-from worker.sim.pipeline import Detection, GraspParams, detect
+from worker.sim.grasp import execute_grasp
+from worker.sim.pipeline import Detection, GraspParams, detect, detect_v3
 from worker.sim.world import BinWorld, PhysicsBlowUp, TimeLimitReached
 
 log = logging.getLogger(__name__)
@@ -24,8 +25,13 @@ log = logging.getLogger(__name__)
 #: Bumped whenever a change to the world, physics or pipeline shifts scores. It is stored with
 #: every result (episodic ``evaluator`` column), so results of two simulator versions are never
 #: mistaken for one another (scores of different versions must not be mixed).
-SIM_VERSION = 2
+SIM_VERSION = 3
 EVALUATOR = f"pybullet/sim-v{SIM_VERSION}"
+
+
+def evaluator_name(settings: SimSettings) -> str:
+    """What an outcome of ``settings`` says computed it: ``pybullet/sim-v<settings.sim_version>``."""
+    return f"pybullet/sim-v{settings.sim_version}"
 
 
 @dataclass
@@ -88,13 +94,17 @@ class BinPickingSim:
 
         try:
             w.check_sanity()
-            det = detect(w.render_height_mm(), w.geometry, params)  # type: ignore[arg-type]
+            v3 = self.settings.sim_version >= 3
+            det = (detect_v3 if v3 else detect)(w.render_height_mm(), w.geometry, params)  # type: ignore[arg-type]
             cand = det.best
             if cand is None:
                 why = "no peak in the search radius" if not det.rejected else f"{len(det.rejected)} peaks rejected ({det.rejected[0][2]})"
                 w.shake()
                 return done(AttemptStatus.NO_CANDIDATE, why)
-            res = w.execute_grasp(cand, params.grip_force_n)
+            if v3:
+                res = execute_grasp(w, det.candidates, params.grip_force_n, w.friction_with_fingers())
+            else:
+                res = w.execute_grasp(cand, params.grip_force_n)
             if res.status == "delivered" and res.body is not None:
                 w.release_to_deposit(res.body)  # counted; then it goes back as the refill below
             w.park()
@@ -131,6 +141,7 @@ def evaluate(request: EvalRequest, obj: ObjectSpec, mesh_file: Path) -> EvalOutc
         )
     settings = request.settings
     fp = settings.fingerprint()
+    evaluator = evaluator_name(settings)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     deadline = time.monotonic() + settings.time_limit_s
     attempts: list[AttemptOutcome] = []
@@ -142,20 +153,20 @@ def evaluate(request: EvalRequest, obj: ObjectSpec, mesh_file: Path) -> EvalOutc
         sim = BinPickingSim(obj, mesh_file, settings, request.seed, deadline)
     except TimeLimitReached:
         return EvalOutcome(status=EvalStatus.TIMEOUT, failure_reason=f"time limit of {settings.time_limit_s} s "
-                           "reached while settling the heap", settings_fingerprint=fp, evaluator=EVALUATOR, **timing())
+                           "reached while settling the heap", settings_fingerprint=fp, evaluator=evaluator, **timing())
     except PhysicsBlowUp as e:
         return EvalOutcome(status=EvalStatus.FAILED, failure_reason=f"the heap blew up while settling: {e}",
-                           settings_fingerprint=fp, evaluator=EVALUATOR, **timing())
+                           settings_fingerprint=fp, evaluator=evaluator, **timing())
     with sim:
         try:
             for i in range(settings.attempts):
                 attempts.append(sim.attempt(i, params).outcome)
         except TimeLimitReached:
             return EvalOutcome(
-                status=EvalStatus.TIMEOUT, attempts=attempts, settings_fingerprint=fp, evaluator=EVALUATOR,
+                status=EvalStatus.TIMEOUT, attempts=attempts, settings_fingerprint=fp, evaluator=evaluator,
                 failure_reason=f"time limit of {settings.time_limit_s} s reached after {len(attempts)} of "
                 f"{settings.attempts} attempts", **timing())
-    return EvalOutcome.from_attempts(attempts, settings_fingerprint=fp, evaluator=EVALUATOR, **timing())
+    return EvalOutcome.from_attempts(attempts, settings_fingerprint=fp, evaluator=evaluator, **timing())
 
 
 __all__ = ["BinPickingSim", "evaluate", "EvaluationError", "SearchSpaceError"]

@@ -47,6 +47,17 @@ PAD_HALF_MM = 10.0
 MIN_OBJECT_HEIGHT_MM = 4.0
 #: at most this many peaks are examined per image
 MAX_PEAKS = 12
+#: version 3: the widest the fingers open (mm; the gripper's joint limit, 2 x 52 mm)
+MAX_OPENING_MM = 104.0
+#: version 3: the fingers open at least this much wider than the object's cross-section at the
+#: finger-tip height (mm, both sides together), whatever p3 asks
+FIT_MARGIN_MM = 16.0
+#: version 3: a surface counts as the object's where it rises this far above the finger tips (mm)
+EDGE_TOL_MM = 2.0
+#: version 3: rank penalty per mm between the grasp centre and the object's centre estimate
+CENTRE_WEIGHT = 0.25
+#: version 3: the object's segment (its centre estimate) is sought this far around its peak (mm)
+SEGMENT_REACH_MM = 110.0
 
 
 @dataclass(frozen=True)
@@ -105,6 +116,8 @@ class Candidate:
     flatness_mm: float  # sd of the smoothed height in the grasp window
     rank: float
     peak_rc: tuple[int, int]
+    #: version 3: the object's cross-section along the closing axis at the finger-tip height (mm)
+    width_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -173,6 +186,33 @@ def _grid(geo: ImageGeometry, h: int, w: int) -> tuple[np.ndarray, np.ndarray, n
     return hit
 
 
+def _peaks(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Steps 1-2 of both pipeline versions: the map smoothed with sigma ``p9`` and its peaks
+    ``(row, col)``, highest first: the maxima of a square window of half-side ``p6`` (outside-ROI
+    pixels count, so a peak beside a wall is a peak), inside the bin, within ``p7`` of the
+    centre, above ``MIN_OBJECT_HEIGHT_MM``; one per window radius, at most ``MAX_PEAKS``."""
+    px = geo.px_mm
+    smoothed = ndimage.gaussian_filter(height_mm, sigma=params.smoothing_mm / px, mode="nearest")
+    h, w = smoothed.shape
+    _, _, dist_c = _grid(geo, h, w)
+    search = geo.roi & (dist_c <= params.search_radius_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
+    win_px = params.window_mm / px
+    local_max = ndimage.maximum_filter(smoothed, size=2 * int(round(win_px)) + 1, mode="nearest")
+    peaks = np.argwhere(search & (smoothed >= local_max))
+    if len(peaks) == 0:
+        return smoothed, []
+    order = np.lexsort((peaks[:, 1], peaks[:, 0], -smoothed[peaks[:, 0], peaks[:, 1]]))
+    peaks = peaks[order]
+    # drop plateau duplicates: keep a peak only if no kept peak lies within the window radius
+    kept: list[tuple[int, int]] = []
+    for r, c in peaks:
+        if all((r - kr) ** 2 + (c - kc) ** 2 > win_px * win_px for kr, kc in kept):
+            kept.append((int(r), int(c)))
+        if len(kept) >= MAX_PEAKS:
+            break
+    return smoothed, kept
+
+
 def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
     """Find, check and rank grasp candidates in ``height_mm`` ((H, W) mm above the bin floor).
 
@@ -188,26 +228,13 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
        footprint (opening ``p3``) rises above the finger-tip height + ``p8``;
     6. rank by peak height + 0.5 x clearance (capped at 20 mm) - window roughness (sd).
     """
-    px = geo.px_mm
-    smoothed = ndimage.gaussian_filter(height_mm, sigma=params.smoothing_mm / px, mode="nearest")
-    h, w = smoothed.shape
-    xw, yw, dist_c = _grid(geo, h, w)
-    search = geo.roi & (dist_c <= params.search_radius_mm) & (smoothed > MIN_OBJECT_HEIGHT_MM)
-    win_px = params.window_mm / px
-    # maxima within the grasp window (outside-ROI pixels count, so a peak beside a wall is a peak)
-    local_max = ndimage.maximum_filter(smoothed, size=2 * int(round(win_px)) + 1, mode="nearest")
-    peaks = np.argwhere(search & (smoothed >= local_max))
-    if len(peaks) == 0:
+    smoothed, kept = _peaks(height_mm, geo, params)
+    if not kept:
         return Detection(smoothed, (), ())
-    order = np.lexsort((peaks[:, 1], peaks[:, 0], -smoothed[peaks[:, 0], peaks[:, 1]]))
-    peaks = peaks[order]
-    # drop plateau duplicates: keep a peak only if no kept peak lies within the window radius
-    kept: list[tuple[int, int]] = []
-    for r, c in peaks:
-        if all((r - kr) ** 2 + (c - kc) ** 2 > win_px * win_px for kr, kc in kept):
-            kept.append((int(r), int(c)))
-        if len(kept) >= MAX_PEAKS:
-            break
+    px = geo.px_mm
+    h, w = smoothed.shape
+    xw, yw, _ = _grid(geo, h, w)
+    win_px = params.window_mm / px
 
     cands: list[Candidate] = []
     rejected: list[tuple[float, float, str]] = []
@@ -248,5 +275,124 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
         flat = float(sub[win].std())
         rank = top + 0.5 * min(clearance, 20.0) - flat
         cands.append(Candidate(cx, cy, yaw, top, grasp, params.opening_mm, clearance, flat, rank, (r, c)))
+    cands.sort(key=lambda k: (-k.rank, k.peak_rc))
+    return Detection(smoothed, tuple(cands), tuple(rejected))
+
+
+def _cross_section(smoothed: np.ndarray, geo: ImageGeometry, cx: float, cy: float, yaw: float,
+                   level_mm: float) -> tuple[float, float] | None:
+    """How far the surface stays above ``level_mm`` from ``(cx, cy)`` along the closing axis
+    (``yaw``), on each side: ``(minus_mm, plus_mm)``; None when the surface at the centre is
+    not above it. A side that never drops below the level within the gripper's reach (or
+    leaves the image) reads ``inf``."""
+    ux, uy = math.cos(yaw), math.sin(yaw)
+    step = 0.5 * geo.px_mm
+    s = np.arange(0.0, MAX_OPENING_MM / 2.0 + FINGER_THICKNESS_MM, step)
+    h, w = smoothed.shape
+    out = []
+    for sign in (-1.0, 1.0):
+        r, c = geo.world_to_pixel(cx + sign * ux * s, cy + sign * uy * s)
+        ri, ci = np.rint(r).astype(np.int64), np.rint(c).astype(np.int64)
+        inside = (ri >= 0) & (ri < h) & (ci >= 0) & (ci < w)
+        z = np.full(len(s), math.inf)
+        z[inside] = smoothed[ri[inside], ci[inside]]
+        above = z > level_mm
+        if not above[0]:
+            return None
+        below = np.flatnonzero(~above)
+        out.append(float(s[below[0]]) if len(below) else math.inf)
+    return out[0], out[1]
+
+
+def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
+    """Simulator version 3's pipeline: steps 1-4 as :func:`detect` (smooth with ``p9``; peaks in
+    windows of ``p6`` within ``p7``; segment within ``p5`` below the peak; the grasp window's
+    centroid and principal axis, the closing axis turned by ``p1``), then a grasp that fits:
+
+    5. the finger pads' centre goes ``p4`` below the peak, the tips ``PAD_HALF_MM`` lower (at
+       least 2 mm above the floor); the object's **cross-section** along the closing axis at
+       the tip height (where the smoothed surface stays above the tips) gives its width there
+       and the grasp is **centred** on it, after moving towards the centroid of the peak's
+       segment (within ``p5`` below the peak, up to ``SEGMENT_REACH_MM`` away) by at most ``p6``
+       where there is a surface to grasp there; the fingers open to ``max(p3, width + FIT_MARGIN_MM)``
+       and a grasp that needs more than the gripper's ``MAX_OPENING_MM`` is rejected ("too wide");
+    6. reject it when the raw surface under either finger footprint rises above the tip height +
+       ``p8`` (a neighbour in the way);
+    7. rank by peak height + 0.5 x clearance (capped at 20 mm) - window roughness (sd) -
+       ``CENTRE_WEIGHT`` x the distance from the grasp centre to that centroid: grasps near the
+       object's centre of mass hold better.
+    """
+    smoothed, kept = _peaks(height_mm, geo, params)
+    if not kept:
+        return Detection(smoothed, (), ())
+    px = geo.px_mm
+    h, w = smoothed.shape
+    xw, yw, _ = _grid(geo, h, w)
+    win_px = params.window_mm / px
+    reach_px = max(win_px, SEGMENT_REACH_MM / px)
+
+    cands: list[Candidate] = []
+    rejected: list[tuple[float, float, str]] = []
+    for r, c in kept:
+        top = float(smoothed[r, c])
+        r0, r1 = max(0, int(r - reach_px) - 1), min(h, int(r + reach_px) + 2)
+        c0, c1 = max(0, int(c - reach_px) - 1), min(w, int(c + reach_px) + 2)
+        sub = smoothed[r0:r1, c0:c1]
+        labels, _ = ndimage.label((sub >= top - params.band_mm) & (sub > MIN_OBJECT_HEIGHT_MM))
+        seg = labels == labels[r - r0, c - c0]
+        d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
+        win = seg & (d2 <= win_px * win_px)
+        px_x = xw[r0:r1, c0:c1][win]
+        px_y = yw[r0:r1, c0:c1][win]
+        pwx, pwy = geo.pixel_to_world(r, c)
+        if len(px_x) < 4:
+            rejected.append((pwx, pwy, "window too small"))
+            continue
+        cx, cy = float(px_x.mean()), float(px_y.mean())
+        cov = np.cov(np.vstack([px_x - cx, px_y - cy]))
+        _, evecs = np.linalg.eigh(cov)
+        major = evecs[:, 1]
+        yaw = math.atan2(major[1], major[0]) + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
+        yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
+        grasp = top - params.depth_mm
+        tip = max(grasp - PAD_HALF_MM, 2.0)
+        # move towards the segment's centroid (the object's centre of mass, as seen from above,
+        # for an object of one density), by at most the window radius p6, unless no surface
+        # is there to grasp (a bent or hollow object)
+        seg_x, seg_y = xw[r0:r1, c0:c1][seg], yw[r0:r1, c0:c1][seg]
+        gx, gy = float(seg_x.mean()), float(seg_y.mean())
+        dx, dy = gx - cx, gy - cy
+        dist = math.hypot(dx, dy)
+        if dist > params.window_mm:
+            dx, dy = dx * params.window_mm / dist, dy * params.window_mm / dist
+        section = _cross_section(smoothed, geo, cx + dx, cy + dy, yaw, tip + EDGE_TOL_MM)
+        if section is not None:
+            cx, cy = cx + dx, cy + dy
+        else:
+            section = _cross_section(smoothed, geo, cx, cy, yaw, tip + EDGE_TOL_MM)
+        if section is None:
+            rejected.append((cx, cy, f"no surface above the finger tips ({tip:.0f} mm) at the grasp centre"))
+            continue
+        minus, plus = section
+        width = minus + plus
+        if not math.isfinite(width) or width + FIT_MARGIN_MM > MAX_OPENING_MM:
+            rejected.append((cx, cy, f"too wide for the gripper at the grasp height ({width:.0f} mm + "
+                             f"{FIT_MARGIN_MM:.0f} mm margin > {MAX_OPENING_MM:.0f} mm)"))
+            continue
+        shift = (plus - minus) / 2.0  # centre the fingers on the cross-section
+        cx, cy = cx + shift * math.cos(yaw), cy + shift * math.sin(yaw)
+        opening = max(params.opening_mm, width + FIT_MARGIN_MM)
+        limit = tip + params.collision_tol_mm
+        off = opening / 2.0 + FINGER_THICKNESS_MM / 2.0
+        foot = max(_finger_footprint_max(height_mm, geo, cx, cy, yaw, off),
+                   _finger_footprint_max(height_mm, geo, cx, cy, yaw, -off))
+        if foot > limit:
+            rejected.append((cx, cy, f"finger collision ({foot:.0f} mm > {limit:.0f} mm)"))
+            continue
+        clearance = limit - foot
+        flat = float(sub[win].std())
+        off_centre = math.hypot(cx - gx, cy - gy)
+        rank = top + 0.5 * min(clearance, 20.0) - flat - CENTRE_WEIGHT * off_centre
+        cands.append(Candidate(cx, cy, yaw, top, grasp, opening, clearance, flat, rank, (r, c), width))
     cands.sort(key=lambda k: (-k.rank, k.peak_rc))
     return Detection(smoothed, tuple(cands), tuple(rejected))

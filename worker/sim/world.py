@@ -246,6 +246,7 @@ class BinWorld:
             self._static_box([hx, t, hz], [0, hy + t, hz]),
             self._static_box([hx, t, hz], [0, -hy - t, hz]),
         ]
+        self.floor = self.bin_parts[0]
         # the room's floor, 10 cm below the bin's: catches objects that bounce out (hidden)
         self.ground = self._static_box([2.0, 2.0, 0.05], [0, 0, -GROUND_DEPTH - 0.05], visible=False)
         d, dh = DEPOSIT_HALF, 0.04
@@ -513,7 +514,7 @@ class BinWorld:
         return height
 
     # ------------------------------------------------------------------ gripper
-    def _set_fingers(self, half_opening: float) -> None:
+    def set_fingers(self, half_opening: float) -> None:
         import pybullet
 
         q = min(max(half_opening, 0.0), MAX_HALF_OPENING)
@@ -521,25 +522,35 @@ class BinWorld:
             self.client.resetJointState(self.gripper, j, q, 0.0)
             self.client.setJointMotorControl2(self.gripper, j, pybullet.POSITION_CONTROL, targetPosition=q, force=50)
 
-    def _teleport(self, pos, orn) -> None:
+    def teleport(self, pos, orn) -> None:
         self.client.resetBasePositionAndOrientation(self.gripper, pos, orn)
         self.client.resetBaseVelocity(self.gripper, [0, 0, 0], [0, 0, 0])
         self.client.changeConstraint(self.grip_cid, list(pos), orn, maxForce=400)
 
+    def friction_with_fingers(self) -> float:
+        """The finger-object friction coefficient: Bullet multiplies the two bodies' lateral
+        frictions (and caps the product at 10)."""
+        return min(FINGER_FRICTION * self.spec.friction, 10.0)
+
+    @staticmethod
+    def tip_offset() -> float:
+        """Height of the gripper base (palm centre) above its finger tips (m)."""
+        return PALM_HALF[2] + FINGER_LEN
+
     def park(self) -> None:
-        self._teleport(list(PARK), [0, 0, 0, 1])
-        self._set_fingers(MAX_HALF_OPENING)
+        self.teleport(list(PARK), [0, 0, 0, 1])
+        self.set_fingers(MAX_HALF_OPENING)
 
     def _contact_force(self) -> float:
         return sum(cp[9] for cp in self.client.getContactPoints(bodyA=self.gripper))
 
-    def _held_bodies(self) -> list[int]:
+    def held_bodies(self) -> list[int]:
         """Objects touching both fingers."""
         a = {cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper, linkIndexA=0)}
         b = {cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper, linkIndexA=1)}
         return sorted(x for x in a & b if x in self.bodies)
 
-    def _touching(self) -> list[int]:
+    def touching(self) -> list[int]:
         return sorted({cp[2] for cp in self.client.getContactPoints(bodyA=self.gripper) if cp[2] in self.bodies})
 
     def _move(self, start, end, orn, duration: float, guard: bool = False) -> bool:
@@ -568,8 +579,8 @@ class BinWorld:
         x, y = cand.x_mm / 1000.0, cand.y_mm / 1000.0
         z_top = cand.top_mm / 1000.0 + CLEARANCE_ABOVE + tip_off
         z_goal = max(cand.grasp_mm - PAD_HALF_MM, 2.0) / 1000.0 + tip_off
-        self._set_fingers(cand.opening_mm / 2000.0)
-        self._teleport([x, y, z_top], orn)
+        self.set_fingers(cand.opening_mm / 2000.0)
+        self.teleport([x, y, z_top], orn)
         guard = self._move([x, y, z_top], [x, y, z_goal], orn, (z_top - z_goal) / DESCENT_SPEED, guard=True)
         base, _ = c.getBasePositionAndOrientation(self.gripper)
         # close: both fingers keep closing at the closing speed with a motor force limited to the
@@ -580,34 +591,34 @@ class BinWorld:
                                     force=force_n)
         for _ in range(int(CLOSE_TIME / self.settings.dt)):
             self.step()
-            if self._held_bodies():
+            if self.held_bodies():
                 self.step(2)
                 break
-        held0 = self._held_bodies()
+        held0 = self.held_bodies()
         pre_z = {b: c.getBasePositionAndOrientation(b)[0][2] for b in self.bodies}
         lifted = [base[0], base[1], base[2] + LIFT_HEIGHT]
-        self._isolation, self._isolated = None, False  # set again by the lift's freeze
+        self.end_isolation()  # set again by the lift's freeze
         try:
             if self.settings.freeze_when_clear:
                 self._lift_freezing_when_clear(base, lifted, orn)
             else:
                 self._move(base, lifted, orn, LIFT_HEIGHT / LIFT_SPEED)
-                self._freeze_heap()
+                self.freeze_heap()
             return self._hold_and_transport(held0, pre_z, guard, lifted, orn, steps0)
         finally:
-            self._set_isolated(False)
+            self.set_isolated(False)
 
     def _load(self) -> set[int]:
         """The load: the objects touching the gripper, plus what touches them (a hooked ring)."""
         c = self.client
-        load = set(self._touching())
+        load = set(self.touching())
         for h in sorted(load):
             load |= {cp[2] for cp in c.getContactPoints(bodyA=h) if cp[2] in self.bodies}
         return load
 
-    def _freeze_heap(self, load: set[int] | None = None) -> None:
+    def freeze_heap(self, load: set[int] | None = None) -> None:
         """Freeze (put to sleep) every object outside the load (:meth:`_load` when ``load`` is
-        None) and isolate it from the gripper and the load (:meth:`_set_isolated`), so that
+        None) and isolate it from the gripper and the load (:meth:`set_isolated`), so that
         only what is carried is simulated; the heap settles after the gripper has gone."""
         import pybullet
 
@@ -622,7 +633,7 @@ class BinWorld:
         # heap is solid again before the falling object can reach it)
         self._isolation = (sorted(held_now), frozen,
                            {b: c.getBasePositionAndOrientation(b)[0][2] for b in held_now})
-        self._set_isolated(True)
+        self.set_isolated(True)
 
     def _clear_of_heap(self, load: set[int]) -> bool:
         """True when the gripper and ``load`` are above the rest of the heap: the lowest point of
@@ -637,10 +648,10 @@ class BinWorld:
 
     def _lift_freezing_when_clear(self, base, lifted, orn) -> None:
         """The lift of :meth:`execute_grasp` (same path and speed as :meth:`_move`), with the rest
-        of the heap frozen (:meth:`_freeze_heap`) as soon as the gripper and the load (what
+        of the heap frozen (:meth:`freeze_heap`) as soon as the gripper and the load (what
         touches the gripper, and what touches that; possibly nothing) are above the rest of the
         heap (:meth:`_clear_of_heap`, checked every ``settings.settle_check_steps`` steps). From
-        then on the lift steps like hold and transport (:meth:`_step_carrying`); if they never
+        then on the lift steps like hold and transport (:meth:`step_carrying`); if they never
         clear the heap, it is frozen at the end of the lift (as without ``freeze_when_clear``)."""
         c = self.client
         n = max(1, int(round((LIFT_HEIGHT / LIFT_SPEED) / self.settings.dt)))
@@ -652,18 +663,22 @@ class BinWorld:
             p = [a + (b - a) * f for a, b in zip(s, e)]  # the same waypoints as _move
             c.changeConstraint(self.grip_cid, p, orn, maxForce=400)
             if frozen:
-                self._step_carrying()
+                self.step_carrying()
                 continue
             self.step()
             if k % every == 0 and k < n:
                 load = self._load()
                 if self._clear_of_heap(load):
-                    self._freeze_heap(load)
+                    self.freeze_heap(load)
                     frozen = True
         if not frozen:
-            self._freeze_heap()
+            self.freeze_heap()
 
-    def _set_isolated(self, on: bool) -> None:
+    def end_isolation(self) -> None:
+        """Forget the previous grasp's isolation (its collisions are restored already)."""
+        self._isolation, self._isolated = None, False
+
+    def set_isolated(self, on: bool) -> None:
         """Disable (``on``) or restore collisions between the gripper + held bodies and the
         frozen heap (``self._isolation``); restoring is done once."""
         if self._isolation is None or self._isolated == on:
@@ -677,7 +692,7 @@ class BinWorld:
                 c.setCollisionFilterPair(h, o, -1, -1, 0 if on else 1)
         self._isolated = on
 
-    def _step_carrying(self, n: int = 1) -> None:
+    def step_carrying(self, n: int = 1) -> None:
         """Step while the gripper carries its load over the frozen heap: collisions with the
         heap come back as soon as a carried body has fallen ``ISOLATION_DROP`` below where it was."""
         for _ in range(n):
@@ -685,13 +700,13 @@ class BinWorld:
             if self._isolated and self._isolation is not None:
                 for b, z0 in self._isolation[2].items():
                     if self.client.getBasePositionAndOrientation(b)[0][2] < z0 - ISOLATION_DROP:
-                        self._set_isolated(False)
+                        self.set_isolated(False)
                         break
 
     def _hold_and_transport(self, held0, pre_z, guard: bool, lifted, orn, steps0: int) -> GraspResult:
         c = self.client
-        self._step_carrying(int(HOLD_TIME / self.settings.dt))
-        held = [b for b in self._touching() if c.getBasePositionAndOrientation(b)[0][2] > pre_z.get(b, 0.0) + 0.5 * LIFT_HEIGHT]
+        self.step_carrying(int(HOLD_TIME / self.settings.dt))
+        held = [b for b in self.touching() if c.getBasePositionAndOrientation(b)[0][2] > pre_z.get(b, 0.0) + 0.5 * LIFT_HEIGHT]
         sim_t = lambda: (self.clock.steps - steps0) * self.settings.dt  # noqa: E731
         if not held:
             what = "closed on nothing" if not held0 else "lost during the lift"
@@ -710,9 +725,9 @@ class BinWorld:
                 TRANSPORT_ACCEL * half * half - 0.5 * TRANSPORT_ACCEL * (2 * half - t) ** 2)
             p = [p0[0] + d, p0[1] + 0.0, p0[2] + 0.0]  # elementwise as p0 + [d, 0, 0] in numpy
             c.changeConstraint(self.grip_cid, p, orn, maxForce=400)
-            self._step_carrying()
-        self._step_carrying(int(0.05 / self.settings.dt))
-        still = body in self._touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
+            self.step_carrying()
+        self.step_carrying(int(0.05 / self.settings.dt))
+        still = body in self.touching() and c.getBasePositionAndOrientation(body)[0][2] > z_lift - 0.03
         slip = float(np.linalg.norm(self._relative(body) - rel0))
         if not still or slip > SLIP_LIMIT:
             why = "fell out of the fingers during transport" if not still else f"slipped {1000 * slip:.0f} mm in the fingers"

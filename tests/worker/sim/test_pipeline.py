@@ -119,3 +119,61 @@ def test_rasterize_box_equals_drawing_into_the_full_map() -> None:
     assert (r1 - r0) * (c1 - c0) < H * W / 4  # the layer is cropped to the footprint
     far = box_triangles(np.array([0.01, 0.01, 0.01]), np.array([5.0, 0.0, 0.01]))  # outside the view
     assert rasterize_box(far, (H, W), -W * PX / 2, H * PX / 2, PX) is None
+
+
+# ---------------------------------------------------------------- version 3 (detect_v3)
+def test_v3_centres_the_grasp_on_the_block_and_opens_wider_than_it() -> None:
+    from worker.sim.pipeline import FIT_MARGIN_MM, detect_v3
+
+    hm = _block(20.0, -10.0, 100.0, 30.0, 25.0, yaw=0.3)
+    for p3 in (16.0, 50.0, 90.0):
+        best = detect_v3(hm, _geo(), _params(p3=p3, p6=30.0, p1=0.0, p9=1.0)).best
+        assert best is not None
+        # the cross-section at the tips is the block's 30 mm width (plus the smoothing's skirt)
+        assert best.width_mm == pytest.approx(30.0, abs=6.0)
+        # p3 is the least opening: a narrow one is widened to fit, a wide one kept
+        assert best.opening_mm == pytest.approx(max(p3, best.width_mm + FIT_MARGIN_MM))
+        # centred across the block (the fingers straddle it) and moved towards its middle
+        ux, uy = math.cos(best.yaw_rad), math.sin(best.yaw_rad)
+        across = (best.x_mm - 20.0) * ux + (best.y_mm + 10.0) * uy
+        assert abs(across) < 2.0
+        assert math.hypot(best.x_mm - 20.0, best.y_mm + 10.0) < 25.0
+
+
+def test_v3_moves_at_most_the_window_radius_towards_the_centre() -> None:
+    from worker.sim.pipeline import detect_v3
+
+    # a long bar whose highest point is near one end: a raised 10 mm step at x = -45
+    hm = _block(0.0, 0.0, 120.0, 30.0, 25.0) + _block(-50.0, 0.0, 20.0, 30.0, 3.0)
+    small = detect_v3(hm, _geo(), _params(p3=50.0, p6=8.0, p5=30.0, p9=1.0))
+    # the candidate of the step's own peak (x = -50 mm: column 54-55) stays near it: its window
+    # centroid lies within p6 = 8 mm of the peak, and it moves at most 8 mm from there
+    near = [c for c in small.candidates if c.peak_rc[1] < 60]
+    far = detect_v3(hm, _geo(), _params(p3=50.0, p6=40.0, p5=30.0, p9=1.0)).best
+    assert near and far is not None
+    peak_x = -160.0 + (near[0].peak_rc[1] + 0.5) * PX
+    assert abs(near[0].x_mm - peak_x) <= 2 * 8.0 + 2 * PX
+    # the bar's centroid is at x ~ -4: a large window gets there from the same peak
+    assert far.peak_rc[1] < 60 and abs(far.x_mm) < 15.0
+
+
+def test_v3_rejects_an_object_wider_than_the_gripper() -> None:
+    from worker.sim.pipeline import MAX_OPENING_MM, detect_v3
+
+    hm = _block(0.0, 0.0, 130.0, 120.0, 25.0)  # wider than 104 mm in both directions
+    det = detect_v3(hm, _geo(), _params(p3=60.0, p6=30.0, p9=1.0))
+    assert det.best is None
+    assert det.rejected and all("too wide" in why for _, _, why in det.rejected)
+    ok = detect_v3(_block(0.0, 0.0, 130.0, MAX_OPENING_MM - 40.0, 25.0), _geo(), _params(p3=60.0, p6=30.0, p9=1.0))
+    assert ok.best is not None
+
+
+def test_v3_prefers_the_grasp_nearer_the_object_centre() -> None:
+    from worker.sim.pipeline import CENTRE_WEIGHT, detect_v3
+
+    hm = _block(-60.0, 0.0, 40.0, 30.0, 25.0) + _block(50.0, 0.0, 40.0, 30.0, 25.0)
+    det = detect_v3(hm, _geo(), _params(p3=50.0, p6=20.0, p9=1.0))
+    assert len(det.candidates) >= 2
+    assert CENTRE_WEIGHT > 0
+    ranks = [c.rank for c in det.candidates]
+    assert ranks == sorted(ranks, reverse=True)

@@ -65,8 +65,10 @@ def test_same_inputs_give_a_bit_identical_score(box: tuple[ObjectSpec, Path]) ->
 
 def test_parameters_change_the_outcome(box: tuple[ObjectSpec, Path]) -> None:
     spec, path = box
-    # a 16 mm opening cannot pass around a 45 mm block: every finger lands on it
-    narrow = evaluate(_req(spec, {**GOOD, "p3": 16.0}), spec, path)
+    # simulator version 2: a 16 mm opening cannot pass around a 45 mm block, every finger lands
+    # on it (version 3 opens wider than the block whatever p3 says: tests/worker/sim/test_pipeline.py)
+    narrow = evaluate(_req(spec, {**GOOD, "p3": 16.0}, settings=SimSettings(sim_version=2, attempts=3, n_instances=4)),
+                      spec, path)
     assert narrow.score == 0.0
     assert all(a.status in (AttemptStatus.NO_CANDIDATE, AttemptStatus.MISSED) for a in narrow.attempts)
 
@@ -196,13 +198,13 @@ def test_carried_load_is_isolated_from_the_frozen_heap_only_while_carried(box: t
     with BinPickingSim(spec, path, SimSettings(attempts=4, n_instances=4), seed=3) as sim:
         w = sim.world
         seen = []
-        orig = w._set_isolated
+        orig = w.set_isolated
 
         def spy(on: bool) -> None:
             orig(on)
             seen.append((on, w._isolated))
 
-        w._set_isolated = spy  # type: ignore[method-assign]
+        w.set_isolated = spy  # type: ignore[method-assign]
         statuses = [sim.attempt(i, GraspParams.from_point(GOOD)).outcome.status for i in range(4)]
         assert any(s in (AttemptStatus.DELIVERED, AttemptStatus.DROPPED) for s in statuses)
         assert (True, True) in seen and seen[-1] == (False, False) and not w._isolated

@@ -52,7 +52,7 @@ def test_every_platform_fixture_covers_the_quick_cases() -> None:
 
     platforms = sorted(p for p in IDENTITY.iterdir() if p.is_dir())
     assert len(platforms) >= 2
-    default_fp = SimSettings(attempts=6, n_instances=6).fingerprint()
+    default_fp = SimSettings(sim_version=2, attempts=6, n_instances=6).fingerprint()
     # the legacy fixture is the old default's, under the fingerprint it always had
     assert SimSettings.legacy(attempts=6, n_instances=6).fingerprint() != default_fp
     for p in platforms:

@@ -47,7 +47,7 @@ def test_a_campaign_with_a_bad_sim_setting_is_a_config_error() -> None:
     ok = parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\nsim: {resettle_max_s: 0.6}\n", "yaml")
     assert ok.sim.resettle_max_s == 0.6
     # the block docs/reproduce.md gives for repeating the old figures: the old fingerprint again
-    old = parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\nsim: {resettle_max_s: 0.6, "
+    old = parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\nsim: {sim_version: 2, resettle_max_s: 0.6, "
                          "settle_check_steps: 6, freeze_when_clear: false, hull_vertex_budget: null}\n", "yaml")
     assert old.settings == SimSettings.legacy() and old.settings.fingerprint() == OLD_DEFAULT_FINGERPRINT
     assert parse_campaign("name: t\nobjects: [box_small]\nconditions: [none]\n", "yaml").settings == SimSettings()
@@ -116,17 +116,17 @@ def test_the_heap_freezes_during_the_lift_once_the_load_is_clear(tmp_path: Path)
     mesh = catalogue.write_mesh("box_small", tmp_path)
     good = {**DEFAULT_POINT, "p3": 80.0, "p4": 12.0, "p7": 250.0}
     for on in (True, False):
-        settings = SimSettings(attempts=4, n_instances=4, freeze_when_clear=on)
+        settings = SimSettings(sim_version=2, attempts=4, n_instances=4, freeze_when_clear=on)
         with BinPickingSim(spec, mesh, settings, seed=5) as sim:
             w = sim.world
             at = []
-            orig = w._freeze_heap
+            orig = w.freeze_heap
 
             def spy(load=None, w=w, orig=orig, at=at):
                 at.append(w.clock.steps)
                 orig(load)
 
-            w._freeze_heap = spy  # type: ignore[method-assign]
+            w.freeze_heap = spy  # type: ignore[method-assign]
             orig_lift = w._lift_freezing_when_clear
             starts = []
 
@@ -147,16 +147,19 @@ def test_the_heap_freezes_during_the_lift_once_the_load_is_clear(tmp_path: Path)
             assert not starts  # the old path: _move, then the freeze
 
 
-def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path) -> None:
+@pytest.mark.parametrize("version", [2, 3])
+def test_new_default_is_bit_identical_in_a_fresh_process(tmp_path: Path, version: int) -> None:
     """Every new mechanism on (a multi-piece object cut by a vertex budget, frequent rest checks,
-    the short re-settle, and early freezing too): a fresh interpreter gives the same outcome."""
+    the short re-settle, and early freezing too in version 2; version 3's friction-limited
+    hold): a fresh interpreter gives the same outcome."""
     from shared.objects import ObjectSpec
     from tests.worker.sim.fresh_process import evaluate_elsewhere
     from worker.sim.assets import sha256_file
 
     mesh = _dumbbell(tmp_path)
     spec = ObjectSpec(name="dumbbell", mass_kg=0.1, friction=0.6, mesh_sha256=sha256_file(mesh))
-    settings = SimSettings(attempts=4, n_instances=5, hull_vertex_budget=32, freeze_when_clear=True)  # 16 per piece
+    settings = SimSettings(sim_version=version, attempts=4, n_instances=5, hull_vertex_budget=32,  # 16 per piece
+                           freeze_when_clear=version == 2)
     params = {**DEFAULT_POINT, "p3": 50.0, "p4": 12.0, "p7": 250.0}
     req = EvalRequest(object_name=spec.name, params=params, seed=4, settings=settings)
     there = evaluate_elsewhere(spec, req, mesh, "999")
