@@ -37,6 +37,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import everyday_parts as E  # noqa: E402
 from shared import catalogue as C  # noqa: E402
 from shared.evaluation import EvalRequest, SimSettings  # noqa: E402
 from shared.space import DEFAULT_SPACE  # noqa: E402
@@ -50,12 +53,18 @@ def param_sets(k: int, seed: int) -> list[dict[str, float]]:
     return [{n: float(round(v, 4)) for n, v in zip(DEFAULT_SPACE.names, row)} for row in x]
 
 
+def object_and_mesh(name: str):
+    """``(ObjectSpec, mesh path)`` of a catalogue object or a held-out everyday part."""
+    if E.is_part(name):
+        return E.spec(name, MESH_DIR / "everyday"), E.write_mesh(name, MESH_DIR / "everyday")
+    return C.get(name), C.write_mesh(name, MESH_DIR)
+
+
 def _job(args: tuple[str, str, dict[str, float], int, dict]) -> dict:
     from worker.sim import evaluate
 
     name, tag, params, seed, settings = args
-    spec = C.get(name)
-    mesh = C.write_mesh(name, MESH_DIR)
+    spec, mesh = object_and_mesh(name)
     out = evaluate(EvalRequest(object_name=name, params=params, seed=seed, settings=make_settings(settings)),
                    spec, mesh)
     return {"object": name, "tag": tag, "seed": seed, "status": out.status.value, "score": out.score,
@@ -113,12 +122,19 @@ def main() -> None:  # noqa: C901
     ap.add_argument("--report-only", action="store_true", help="summarise what OUT.jsonl holds, run nothing")
     ap.add_argument("--legacy", action="store_true",
                     help="the old default settings (SimSettings.legacy()) instead of today's SimSettings()")
+    ap.add_argument("--sim-version", type=int, default=None, help="simulator version (default: today's, 3)")
+    ap.add_argument("--heldout", action="store_true",
+                    help="also the held-out everyday parts (benchmarks/everyday_parts.py), reported as their own group")
+    ap.add_argument("--retest", action="store_true",
+                    help="evaluate every set again with other seeds (3000 + i): per-object retest Spearman rho")
     args = ap.parse_args()
 
     settings: dict = {"attempts": args.attempts, "n_instances": args.instances}
     if args.legacy:
         settings["legacy"] = True
-    objects = args.objects or C.names()
+    if args.sim_version is not None:
+        settings["sim_version"] = args.sim_version
+    objects = (args.objects or C.names()) + (E.names() if args.heldout else [])
     sets = param_sets(args.k, args.param_seed)
     default = {p.name: (p.lo + p.hi) / 2 for p in DEFAULT_SPACE.parameters}
     out = Path(args.out)
@@ -140,12 +156,17 @@ def main() -> None:  # noqa: C901
         for name in objects:
             if (name, f"r{i}") not in done:
                 jobs.append((name, f"r{i}", p, 1000 + i, settings))
+    if args.retest:
+        for i, p in enumerate(sets):
+            for name in objects:
+                if (name, f"t{i}") not in done:
+                    jobs.append((name, f"t{i}", p, 3000 + i, settings))
     print(f"{len(jobs)} evaluations to run ({len(done)} already done), settings {settings}", flush=True)
     for name in objects:  # decompose every mesh once, before the pool forks
         from worker.sim.assets import prepare_assets
 
         st = make_settings(settings)
-        prepare_assets(C.write_mesh(name, MESH_DIR), st.max_convex_pieces, hull_vertex_budget=st.hull_vertex_budget)
+        prepare_assets(object_and_mesh(name)[1], st.max_convex_pieces, hull_vertex_budget=st.hull_vertex_budget)
     t0 = time.time()
     if args.report_only:
         report(done, objects, args, settings)
@@ -170,7 +191,8 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
     for name in objects:
         v = [done.get((name, f"r{i}"), {}).get("score") for i in range(k)]
         S[name] = np.array([x if x is not None else np.nan for x in v], float)
-    fam = {n: C.get(n).family for n in objects}
+    fam = {n: None if E.is_part(n) else C.get(n).family for n in objects}
+    catalogue_objects = [n for n in objects if not E.is_part(n)]
     sets = param_sets(args.k, args.param_seed)[:k]
     X = np.array([[p[n] for n in DEFAULT_SPACE.names] for p in sets])
     prof = {n: profile(X, S[n]) for n in objects}
@@ -215,7 +237,7 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         dis_pr.append(pr)
         lines.append(f"| {a} | {b} | {rho:.2f} | {ov:.2f} | {pr:+.2f} |")
     cross_rho, cross_ov, cross_pr = [], [], []
-    for a, b in combinations(objects, 2):
+    for a, b in combinations(catalogue_objects, 2):
         if fam[a] is not None and fam[a] == fam[b]:
             continue
         ok = ~np.isnan(S[a]) & ~np.isnan(S[b])
@@ -273,11 +295,52 @@ def report(done: dict[tuple[str, str], dict], objects: list[str], args: argparse
         top = ", ".join(f"{pn} {r:+.2f}" for _, pn, r in imp[:3])
         dm = f"{np.mean(d):.1f} ± {np.std(d):.1f}" if d else "n/a"
         lines.append(f"| {name} | {fam[name] or '—'} | {dm} | {np.nanmean(y):.1f} / {np.nanmax(y):.0f} | {top} |")
+    lines += regime_table(done, objects, S, args)
     cpu = [r["cpu_s"] for r in done.values() if r.get("cpu_s")]
     lines += ["", f"{len(cpu)} evaluations, median CPU {np.median(cpu):.2f} s each (reduced settings)."]
     text = "\n".join(lines) + "\n"
     Path(args.out).with_suffix(".md").write_text(text)
     print(text)
+
+
+def regime_table(done: dict, objects: list[str], S: dict[str, np.ndarray], args: argparse.Namespace) -> list[str]:
+    """Per object: is the simulator in the regime of a competent picker whose parameters fine-tune
+    it (issue 16's targets: random-set mean >= 40, zero sets <= 10 %, best >= 85, default >= 40,
+    best decile - worst decile >= 40 points, retest rho >= 0.7)?"""
+    rows = ["", "## Regime per object (random sets, default point, retest)", "",
+            "Targets: random-set mean ≥ 40 % (median over objects ≥ 50 %), sets scoring 0 ≤ 10 %, best set ≥ 85 %, "
+            "default point ≥ 40 %, best decile − worst decile ≥ 40 points, retest Spearman ρ (same sets, seeds "
+            "3000 + i) ≥ 0.7. ✓ marks a target met.", "",
+            "| object | group | random mean | median | zero sets | best | default | decile gap | retest ρ |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    means = []
+    for name in objects:
+        y = S[name]
+        y = y[~np.isnan(y)]
+        if len(y) == 0:
+            continue
+        d = [done[(name, f"d{s}")]["score"] for s in range(args.default_seeds)
+             if (name, f"d{s}") in done and done[(name, f"d{s}")].get("score") is not None]
+        srt = np.sort(y)
+        dec = max(1, len(y) // 10)
+        gap = float(srt[-dec:].mean() - srt[:dec].mean())
+        rt = [(done[(name, f"r{i}")]["score"], done[(name, f"t{i}")]["score"]) for i in range(len(S[name]))
+              if (name, f"t{i}") in done and done[(name, f"t{i}")].get("score") is not None
+              and done.get((name, f"r{i}"), {}).get("score") is not None]
+        rho = spearman(np.array([a for a, _ in rt]), np.array([b for _, b in rt])) if len(rt) >= 10 else float("nan")
+        mean = float(y.mean())
+        means.append(mean)
+
+        def mark(ok: bool) -> str:
+            return " ✓" if ok else ""
+
+        dm = float(np.mean(d)) if d else float("nan")
+        rows.append(f"| {name} | {'held-out' if E.is_part(name) else (C.get(name).family or 'catalogue')} | "
+                    f"{mean:.1f}{mark(mean >= 40)} | {np.median(y):.1f} | {np.mean(y == 0):.0%}{mark(np.mean(y == 0) <= 0.10)} | "
+                    f"{y.max():.0f}{mark(y.max() >= 85)} | {dm:.1f}{mark(dm >= 40)} | {gap:.0f}{mark(gap >= 40)} | "
+                    + (f"{rho:.2f}{mark(rho >= 0.7)}" if not math.isnan(rho) else "n/a") + " |")
+    rows += ["", f"Median over objects of the random-set mean: {np.median(means):.1f} % (target ≥ 50 %)."]
+    return rows
 
 
 if __name__ == "__main__":

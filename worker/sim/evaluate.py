@@ -15,7 +15,7 @@ from pathlib import Path
 from shared.errors import EvaluationError, SearchSpaceError, UnknownObjectError
 from shared.evaluation import AttemptOutcome, AttemptStatus, EvalOutcome, EvalRequest, EvalStatus, SimSettings
 from shared.objects import ObjectSpec
-from worker.sim.assets import prepare_assets
+from worker.sim.assets import check_fits_cell, prepare_assets
 from worker.sim.grasp import execute_grasp
 from worker.sim.pipeline import Detection, GraspParams, detect, detect_v3
 from worker.sim.world import BinWorld, PhysicsBlowUp, TimeLimitReached
@@ -54,6 +54,7 @@ class BinPickingSim:
         self.settings = settings
         self.assets = prepare_assets(Path(mesh_file), settings.max_convex_pieces,
                                      hull_vertex_budget=settings.hull_vertex_budget)
+        check_fits_cell(obj.name, self.assets.extents_m)
         dl = deadline if deadline is not None else time.monotonic() + settings.time_limit_s
         self.world = BinWorld.create(obj, self.assets, settings, seed, dl)
         try:

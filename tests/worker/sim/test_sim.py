@@ -117,6 +117,29 @@ def test_bad_meshes_are_refused(box: tuple[ObjectSpec, Path], tmp_path: Path) ->
         evaluate(_req(spec, DEFAULT_POINT), spec, flat)
 
 
+@pytest.mark.parametrize(
+    ("extents", "match"),
+    [
+        ((0.12, 0.10, 0.095), "too large for the gripper.*at most 88 mm"),  # no side fits between the fingers
+        ((0.30, 0.04, 0.04), "larger than the bin.*at most 250 mm"),
+        ((0.012, 0.008, 0.006), "too small for the gripper.*at least 15 mm"),
+    ],
+)
+def test_meshes_the_cell_cannot_handle_are_refused_before_any_simulation(
+    box: tuple[ObjectSpec, Path], tmp_path: Path, extents: tuple, match: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import worker.sim.world as world
+
+    spec, _ = box
+    path = tmp_path / "odd.obj"
+    trimesh.creation.box(list(extents)).export(path)
+    built = []
+    monkeypatch.setattr(world.BinWorld, "create", classmethod(lambda *a, **k: built.append(1)))
+    with pytest.raises(MeshError, match=match):
+        evaluate(_req(spec, DEFAULT_POINT), spec, path)
+    assert not built  # refused before any world was built
+
+
 def test_physics_blow_up_fails_the_attempt_and_the_heap_recovers(box: tuple[ObjectSpec, Path]) -> None:
     spec, path = box
     params = GraspParams.from_point(GOOD)
