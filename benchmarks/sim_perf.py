@@ -6,11 +6,12 @@ steps versus rendering + pipeline. Target: median <= 0.8 s CPU.
 
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 [--objects box_large pipe_long ...]
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 --settings legacy     # the old default
-    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # old vs new, paired
+    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # version 2 vs 3, paired
     nice -n 10 python benchmarks/sim_perf.py --sim '{"resettle_max_s": 0.6}'  # explicit settings
 
-``--settings default`` (the default) measures ``SimSettings()``, ``legacy`` the old default
-``SimSettings.legacy()``; ``--sim JSON`` overrides fields of either. ``--paired`` runs both, in
+``--settings default`` (the default) measures ``SimSettings()`` (simulator version 3), ``v2``
+version 2's default ``SimSettings(sim_version=2)``, ``legacy`` version 2's old default
+``SimSettings.legacy()``; ``--sim JSON`` overrides fields of any. ``--paired`` runs v2 and default, in
 one process, alternating evaluation by evaluation (same object, same seed; the order flips every
 seed), so both see the same load; it prints both tables and the ratio. The load average is
 printed at the start and the end.
@@ -34,17 +35,23 @@ from shared.evaluation import EvalRequest, SimSettings  # noqa: E402
 
 
 def _settings(name: str, sim: dict) -> SimSettings:
-    return SimSettings.legacy(**sim) if name == "legacy" else SimSettings(**sim)
+    if name == "legacy":
+        return SimSettings.legacy(**sim)
+    if name == "v2":
+        return SimSettings(**{"sim_version": 2, **sim})
+    return SimSettings(**sim)
 
 
 def main() -> None:  # noqa: C901
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--objects", nargs="*", default=None)
-    ap.add_argument("--settings", choices=["default", "legacy"], default="default",
-                    help="default: SimSettings(); legacy: the old default SimSettings.legacy()")
+    ap.add_argument("--settings", choices=["default", "v2", "legacy"], default="default",
+                    help="default: SimSettings() (simulator version 3); v2: SimSettings(sim_version=2), version 2's "
+                    "default; legacy: version 2's old default SimSettings.legacy()")
     ap.add_argument("--sim", default="{}", help="JSON object of SimSettings fields that override --settings")
-    ap.add_argument("--paired", action="store_true", help="measure legacy and default alternately, paired")
+    ap.add_argument("--paired", action="store_true",
+                    help="measure v2 and default (version 3) alternately, paired")
     ap.add_argument("--out", default=None, help="also write the markdown table(s) here")
     args = ap.parse_args()
 
@@ -53,7 +60,7 @@ def main() -> None:  # noqa: C901
     from worker.sim.assets import cache_dir, prepare_assets
 
     sim = json.loads(args.sim)
-    names = ["legacy", "default"] if args.paired else [args.settings]
+    names = ["v2", "default"] if args.paired else [args.settings]
     configs = {n: _settings(n, sim) for n in names}
     # count physics steps and their CPU time by wrapping BinWorld.step
     stats = {"steps": 0, "step_cpu": 0.0}
@@ -108,9 +115,9 @@ def main() -> None:  # noqa: C901
         text += (f"### {n}: {args.seeds} seeds per object, default point, fingerprint {s.fingerprint()}, settings "
                  f"{s.model_dump()}\n\n" + "\n".join(rows[n]) + "\n\n")
     if args.paired:
-        a, b = medians["legacy"], medians["default"]
+        a, b = medians["v2"], medians["default"]
         objs = args.objects or C.names()
-        text += ("### paired: CPU s median, legacy -> default\n\n| object | legacy | default | ratio |\n|---|---|---|---|\n"
+        text += ("### paired: CPU s median, version 2 -> version 3 (default)\n\n| object | v2 | v3 | ratio |\n|---|---|---|---|\n"
                  + "".join(f"| {o} | {x:.2f} | {y:.2f} | {y / x:.2f} |\n" for o, x, y in zip(objs, a, b))
                  + f"| **median of medians** | **{np.median(a):.2f}** | **{np.median(b):.2f}** | "
                  f"{np.median(b) / np.median(a):.2f} |\n\n")
