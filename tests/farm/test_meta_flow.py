@@ -399,7 +399,7 @@ def test_consensus_with_too_few_iterations_per_run_aborts_the_run_with_the_reaso
         c.store.close()
 
 
-LEGACY_SIM = "sim: {resettle_max_s: 0.6, settle_check_steps: 6, freeze_when_clear: false, hull_vertex_budget: null}\n"
+LEGACY_SIM = "sim: {sim_version: 2, resettle_max_s: 0.6, settle_check_steps: 6, freeze_when_clear: false, hull_vertex_budget: null}\n"
 
 
 def test_meta_learning_only_learns_from_runs_under_the_same_simulator_settings(tmp_path):

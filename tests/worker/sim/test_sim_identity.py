@@ -3,8 +3,11 @@
 ``data/identity/PLATFORM/legacy.json`` holds the old default (``SimSettings.legacy()``), recorded
 with ``benchmarks/sim_perf_identity.py --record --quick`` on the code of 7cd1870 (simulator
 version 2, before the rasteriser/pipeline speed-ups and before the cheaper-physics settings);
-``default.json`` today's default ``SimSettings()``, recorded with ``--quick --settings default``
-on 1e347c7 (when those settings became the default). Each case compares the full outcome
+``default.json`` simulator version 2's later default ``SimSettings(sim_version=2)``, recorded
+with ``--quick --settings default`` on 1e347c7 (when those settings became the default);
+``v3.json`` simulator version 3's default ``SimSettings()``, recorded with ``--quick --settings
+v3`` on 568b747 (version 3's code of record; so far on ``x86_64-avx512_icl-openblas_SkylakeX``
+only: on another platform record it from that commit, as the failure message says). Each case compares the full outcome
 (per-attempt statuses, reasons, simulated times), a hash of every height map the pipeline saw,
 the chosen grasp of every attempt and the final heap poses as exact floats. A difference means
 scores moved: bump ``SIM_VERSION`` (and re-record) only if that is intended.
@@ -30,7 +33,9 @@ HERE = Path(__file__).resolve().parent
 IDENTITY = HERE / "data" / "identity"
 #: per fixture kind: the commit whose simulator is the code of record, and the commit whose
 #: identity script records it (the script came after 7cd1870; its first version fits that tree)
-REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7")}
+REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7"), "v3": ("568b747", "568b747")}
+#: the ``--settings`` of the identity script that records each kind
+SETTINGS_FLAG = {"legacy": "", "default": " --settings default", "v3": " --settings v3"}
 
 
 MOD = load_benchmark("sim_perf_identity")
@@ -63,6 +68,12 @@ def test_every_platform_fixture_covers_the_quick_cases() -> None:
         # the cases exercise grasps that deliver, drop and miss, not just empty heaps
         statuses = {a["status"] for r in legacy for a in r["outcome"]["attempts"]}
         assert {"delivered", "dropped", "missed"} <= statuses, p.name
+        if (p / "v3.json").exists():  # recorded on the platforms the project ran on since version 3
+            v3 = _fixture(p, "v3")
+            assert [tuple(r["case"]) for r in v3] == [tuple(c) for c in MOD.QUICK_CASES], p.name
+            assert {r["settings_fingerprint"] for r in v3} == {SimSettings(attempts=6, n_instances=6).fingerprint()}
+            assert {r["outcome"]["evaluator"] for r in v3} == {"pybullet/sim-v3"}
+            assert "delivered" in {a["status"] for r in v3 for a in r["outcome"]["attempts"]}
 
 
 @pytest.mark.parametrize(("kind", "index"), CASES, ids=[f"{k}-{MOD.QUICK_CASES[i][0]}" for k, i in CASES])
@@ -85,7 +96,7 @@ def test_evaluation_is_bit_identical_to_the_recorded_one(kind: str, index: int) 
         return
     if candidates == [here]:
         pytest.fail(f"differs from this platform's ({PLATFORM}) fixture: {diffs[PLATFORM]}")
-    settings = " --settings default" if kind == "default" else ""
+    settings = SETTINGS_FLAG[kind]
     code, script = REFERENCE[kind]
     pytest.fail(
         f"no {kind} identity fixture for this numeric platform {PLATFORM!r}, and the evaluation matches none "
