@@ -207,6 +207,9 @@ def add(
         pass
     spec, data = load_user_mesh(file, name=name, scale=scale, mass_kg=mass, density_kg_m3=density,
                                 friction=friction, allow_open=allow_open)
+    from shared.cell import check_fits_cell
+
+    check_fits_cell(spec.name, [e / 1000.0 for e in mesh_stats(parse_mesh_bytes(data)).extents_mm])
     model = SimilarityModel(descriptor=descriptor, checkpoint=checkpoint, n_samplings=samplings, seed=seed)
     with MemoryStore.open(db) as mem:
         feat = store_object(mem, spec, data, model, replace=replace)

@@ -54,6 +54,12 @@ def test_add_sync_and_similar_against_a_real_memory(tmp_path: Path) -> None:
     assert bad.exit_code != 0 and "scale=0.001" in str(bad.exception)
     assert not db.exists()  # refused before the memory was even opened
 
+    crate = tmp_path / "crate.stl"
+    trimesh.creation.box([0.12, 0.10, 0.095]).export(crate)  # no side fits between the fingers
+    wide = runner.invoke(app, ["objects", "add", "crate", str(crate), *opts])
+    assert wide.exit_code != 0 and "too large for the gripper" in str(wide.exception)
+    assert not db.exists()
+
     res = runner.invoke(app, ["objects", "add", "capsule", str(mesh_mm), "--scale", "0.001", *opts])
     assert res.exit_code == 0, res.output
     assert "added capsule: 28×28×88 mm" in res.output

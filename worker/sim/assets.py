@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.cell import check_fits_cell  # noqa: F401  (re-exported: the worker checks before simulating)
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
@@ -34,12 +35,6 @@ MIN_HULL_VERTICES = 8
 #: bounding-box extent limits (m): anything outside is "absurdly scaled" (mm units, km units)
 MIN_EXTENT_M = 0.005
 MAX_EXTENT_M = 0.5
-#: what the cell can pick (m): the smallest side must fit between the fingers (the gripper opens
-#: 104 mm, less the 16 mm the pipeline keeps free around an object), the largest side must lie in
-#: the 300 x 220 mm bin, and the fingers (20 mm wide) need something of at least 15 mm to grip
-CELL_MAX_SMALLEST_SIDE_M = 0.088
-CELL_MAX_LARGEST_SIDE_M = 0.25
-CELL_MIN_LARGEST_SIDE_M = 0.015
 #: V-HACD voxel resolution (100k: ~1 s for a catalogue object, thin tube walls still resolved)
 VHACD_RESOLUTION = 100_000
 
@@ -313,23 +308,3 @@ def _read_cache(base: Path, sha: str) -> ObjectAssets | None:
     ext = meta["extents_m"]
     return ObjectAssets(sha, base / "visual.obj", hulls, (ext[0], ext[1], ext[2]), meta["volume_m3"])
 
-
-def check_fits_cell(name: str, extents_m) -> None:
-    """Refuse (:class:`MeshError`, before any simulation) an object the bin-picking cell cannot
-    handle, saying why and what range works: too large for the gripper (no side narrow enough to
-    fit between the fingers), larger than the bin, or too small for the fingers to grip."""
-    ext = sorted(float(e) for e in extents_m)
-    mm = [round(1000 * e, 1) for e in ext]
-    if ext[0] > CELL_MAX_SMALLEST_SIDE_M:
-        raise MeshError(
-            f"object {name!r} is too large for the gripper: its sides are {mm} mm and even the smallest is wider "
-            f"than the {1000 * CELL_MAX_SMALLEST_SIDE_M:.0f} mm the fingers can close around (they open 104 mm); "
-            "the simulated cell picks objects with a side of at most 88 mm")
-    if ext[2] > CELL_MAX_LARGEST_SIDE_M:
-        raise MeshError(
-            f"object {name!r} is larger than the bin: its longest side is {mm[2]} mm, the 300 x 220 mm bin takes "
-            f"objects of at most {1000 * CELL_MAX_LARGEST_SIDE_M:.0f} mm (check the mesh's units: metres)")
-    if ext[2] < CELL_MIN_LARGEST_SIDE_M:
-        raise MeshError(
-            f"object {name!r} is too small for the gripper: its sides are {mm} mm; the 20 mm fingers need an "
-            f"object of at least {1000 * CELL_MIN_LARGEST_SIDE_M:.0f} mm (check the mesh's units: metres)")
