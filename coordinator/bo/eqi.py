@@ -55,19 +55,35 @@ def quantile_moments(
     Picheny 2013: ``m_Q = μ + z·sqrt(τ²s²/(τ²+s²))``, ``s_Q = s²/sqrt(τ²+s²)``; with
     ``variant="mlrmbo"`` the first τ² (both places inside ``m_Q``) is τ.
     """
-    mu = np.asarray(mu, dtype=float)
-    s2 = np.asarray(s, dtype=float) ** 2
+    t = _tau_term(tau2, variant)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return _quantile_moments(np.asarray(mu, dtype=float), np.asarray(s, dtype=float), tau2, t, z_of_beta(beta))
+
+
+def _tau_term(tau2: float, variant: str) -> float:
+    """The noise term inside ``m_Q``: τ² (Picheny) or τ (mlrMBO); checks both arguments."""
     if not (math.isfinite(tau2) and tau2 >= 0.0):
         raise ValueError(f"tau2 must be a finite variance >= 0, got {tau2}")
     if variant == "picheny":
-        t = tau2
-    elif variant == "mlrmbo":
-        t = math.sqrt(tau2)  # mlrMBO's τ-for-τ² slip, kept for reproduction
-    else:
-        raise ValueError(f"unknown EQI variant {variant!r}; use 'picheny' or 'mlrmbo'")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        m_q = mu + z_of_beta(beta) * np.sqrt(np.nan_to_num(t * s2 / (t + s2)))
-        s_q = np.nan_to_num(s2 / np.sqrt(tau2 + s2))
+        return tau2
+    if variant == "mlrmbo":
+        return math.sqrt(tau2)  # mlrMBO's τ-for-τ² slip, kept for reproduction
+    raise ValueError(f"unknown EQI variant {variant!r}; use 'picheny' or 'mlrmbo'")
+
+
+def _nan_to_num(x: np.ndarray) -> np.ndarray:
+    """``np.nan_to_num(x)`` with a fast path for the usual all-finite array (returned as is)."""
+    return x if np.isfinite(x).all() else np.nan_to_num(x)
+
+
+def _quantile_moments(
+    mu: np.ndarray, s: np.ndarray, tau2: float, t: float, z: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`quantile_moments` for float arrays, checked ``t`` and ``z``; the caller holds an
+    ``np.errstate`` that ignores division and invalid-value warnings."""
+    s2 = s**2
+    m_q = mu + z * np.sqrt(_nan_to_num(t * s2 / (t + s2)))
+    s_q = _nan_to_num(s2 / np.sqrt(tau2 + s2))
     return m_q, s_q
 
 
@@ -97,12 +113,24 @@ def _log_h(u: np.ndarray) -> np.ndarray:
     """
     u = np.asarray(u, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        direct = np.log(u * ndtr(u) + np.exp(-0.5 * u * u) / _SQRT_2PI)
-        a = np.maximum(-u, 1.0)
-        inner = 1.0 - a * _SQRT_HALF_PI * erfcx(a / _SQRT2)
-        tail = np.where(a < 1e3, np.log(np.maximum(inner, 1e-300)), -2.0 * np.log(a))
-        asym = -0.5 * a * a - _LOG_SQRT_2PI + tail
-    return np.where(u > -1.0, direct, asym)
+        return np.asarray(_log_h_core(u))
+
+
+def _log_h_core(u: np.ndarray) -> np.ndarray:
+    """:func:`_log_h` for a float array under the caller's ``np.errstate``. A branch that no
+    element takes is not computed (the other elements' floats are the same either way)."""
+    up = u > -1.0
+    n_up = int(np.count_nonzero(up))
+    if n_up == up.size:
+        return np.log(u * ndtr(u) + np.exp(-0.5 * u * u) / _SQRT_2PI)
+    a = np.maximum(-u, 1.0)
+    inner = 1.0 - a * _SQRT_HALF_PI * erfcx(a / _SQRT2)
+    tail = np.where(a < 1e3, np.log(np.maximum(inner, 1e-300)), -2.0 * np.log(a))
+    asym = -0.5 * a * a - _LOG_SQRT_2PI + tail
+    if n_up == 0:
+        return asym
+    direct = np.log(u * ndtr(u) + np.exp(-0.5 * u * u) / _SQRT_2PI)
+    return np.where(up, direct, asym)
 
 
 def log_eqi(
@@ -114,12 +142,36 @@ def log_eqi(
     variant: EQIVariant = "picheny",
 ) -> np.ndarray:
     """``log EQI`` (−inf where ``s < 1e-6``), exact in regions where :func:`eqi` underflows."""
-    s = np.asarray(s, dtype=float)
+    t = _tau_term(tau2, variant)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        out = _log_eqi(np.asarray(mu, dtype=float), np.asarray(s, dtype=float), q_min, tau2, t, z_of_beta(beta))
+    return np.asarray(out)
+
+
+def _log_eqi(mu: np.ndarray, s: np.ndarray, q_min: float, tau2: float, t: float, z: float) -> np.ndarray:
+    """:func:`log_eqi` for float arrays, checked ``t`` and ``z``, under the caller's
+    ``np.errstate`` (divide, invalid and overflow ignored); the same floats."""
     small = s < S_MIN
-    s_safe = np.where(small, 1.0, s)
-    m_q, s_q = quantile_moments(mu, s_safe, tau2, beta, variant)
+    any_small = bool(small.any())
+    s_safe = np.where(small, 1.0, s) if any_small else s
+    m_q, s_q = _quantile_moments(mu, s_safe, tau2, t, z)
     u = (q_min - m_q) / s_q
-    return np.where(small, -np.inf, np.log(s_q) + _log_h(u))
+    out = np.log(s_q) + _log_h_core(u)
+    return np.where(small, -np.inf, out) if any_small else out
+
+
+class LogEQI:
+    """``log EQI`` as a prepared callable ``(mu, s) -> log EQI`` for one ``q_min``, τ², β and
+    variant (arguments checked once): the infill search calls it once per CMA-ES generation.
+    The same floats as :func:`log_eqi`."""
+
+    def __init__(self, q_min: float, tau2: float, beta: float = 0.65, variant: EQIVariant = "picheny") -> None:
+        self.q_min, self.tau2 = float(q_min), float(tau2)
+        self.t, self.z = _tau_term(self.tau2, variant), z_of_beta(beta)
+
+    def __call__(self, mu: np.ndarray, s: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            return _log_eqi(np.asarray(mu, dtype=float), np.asarray(s, dtype=float), self.q_min, self.tau2, self.t, self.z)
 
 
 def log_ei(mu: np.ndarray, s: np.ndarray, q_min: float) -> np.ndarray:

@@ -36,7 +36,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import LinAlgError, cho_solve, cholesky, solve_triangular
+from scipy.linalg import LinAlgError, get_lapack_funcs, solve_triangular
 from scipy.optimize import minimize
 
 SQRT3 = math.sqrt(3.0)
@@ -64,9 +64,88 @@ def _standardise(y: np.ndarray) -> tuple[np.ndarray, float, float]:
 def matern32_product_corr(A: np.ndarray) -> np.ndarray:
     """Correlation from scaled distances ``A = √3|h|/θ`` of shape ``(..., d)`` -> ``(...)``.
 
-    ``Π_j (1 + a_j) exp(−a_j)`` computed as ``exp(−Σ a_j) · Π_j (1 + a_j)``.
+    ``Π_j (1 + a_j) exp(−a_j)`` computed as ``exp(−Σ a_j) · Π_j (1 + a_j)``. The reference
+    form; the engine computes the same floats from the dimension-major layout with
+    :func:`matern32_product_corr_dmajor`.
     """
     return np.exp(-A.sum(axis=-1)) * np.prod(1.0 + A, axis=-1)
+
+
+def _sum_axis0_as_last(A: np.ndarray) -> np.ndarray:
+    """``A: (d, ...)`` -> ``(...)``: bit for bit ``np.sum(B, axis=-1)`` for ``B = moveaxis(A, 0, -1)``
+    stored C-contiguous, without the slow short inner loop.
+
+    numpy sums a contiguous reduction axis of length ``d`` by its pairwise kernel
+    (``pairwise_sum`` in numpy's ``loops_utils.h.src``): below 8 terms left to right; up to 128 in
+    8 running partial sums combined as ``((r0+r1)+(r2+r3))+((r4+r5)+(r6+r7))``, then the rest
+    left to right; above that two halves split at a multiple of 8. Here each term is a whole
+    slab ``A[j]``, so every output element is added in that very order (the leading ``0 +`` of
+    the reduction's identity only changes a ``−0.0`` sum, which non-negative distances never
+    give). Checked against ``np.sum`` in ``tests/bo/test_gp.py``.
+    """
+    d = A.shape[0]
+    if d < 8:
+        res = A[0].copy()
+        for j in range(1, d):
+            res += A[j]
+        return res
+    if d <= 128:
+        stop = d - d % 8
+        if stop == 8:
+            r4 = A[0:8:2] + A[1:8:2]  # r0+r1, r2+r3, r4+r5, r6+r7 with r_j = A[j]
+        else:
+            r = A[0:8].copy()
+            for j in range(8, stop, 8):
+                r += A[j : j + 8]
+            r4 = r[0::2] + r[1::2]  # r0+r1, r2+r3, r4+r5, r6+r7
+        res = (r4[0] + r4[1]) + (r4[2] + r4[3])
+        for j in range(stop, d):
+            res += A[j]
+        return res
+    n2 = d // 2
+    n2 -= n2 % 8
+    return _sum_axis0_as_last(A[:n2]) + _sum_axis0_as_last(A[n2:])
+
+
+def matern32_product_corr_dmajor(AT: np.ndarray) -> np.ndarray:
+    """:func:`matern32_product_corr` of ``moveaxis(AT, 0, -1)``, bit for bit, from ``AT: (d, ...)``
+    (C-contiguous, dimension first): the sums and products over the ``d`` dimensions become
+    ``d`` element-wise operations on whole slabs instead of a reduction over a short inner axis
+    (the product is a left-to-right chain either way; the sum follows numpy's pairwise order,
+    :func:`_sum_axis0_as_last`). 3-4x faster at n = 30, d = 9.
+    """
+    return _corr_dmajor(AT, overwrite=False)
+
+
+def _corr_dmajor(AT: np.ndarray, overwrite: bool) -> np.ndarray:
+    """:func:`matern32_product_corr_dmajor`; ``overwrite=True`` uses ``AT`` as scratch space."""
+    E = _sum_axis0_as_last(AT)
+    np.negative(E, out=E)
+    np.exp(E, out=E)
+    B = np.add(AT, 1.0, out=AT if overwrite else None)  # the values of 1.0 + AT
+    return np.multiply(E, np.multiply.reduce(B, axis=0), out=E)
+
+
+_POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), (np.empty((1, 1)),))
+
+
+def _cholesky_lower(K: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.cholesky(K, lower=True, check_finite=False)`` for a float64 matrix: the
+    same LAPACK call (``potrf``, ``clean=True``) without the wrapper's checks (~20 µs a call)."""
+    L, info = _POTRF(K, lower=True, overwrite_a=False, clean=True)
+    if info > 0:
+        raise LinAlgError(f"{info}-th leading minor of the array is not positive definite")
+    if info < 0:  # pragma: no cover - a float64 square matrix is always a legal argument
+        raise ValueError(f"LAPACK reported an illegal value in {-info}-th argument of POTRF")
+    return L
+
+
+def _cho_solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``scipy.linalg.cho_solve((L, True), B, check_finite=False)``: the same ``potrs`` call."""
+    X, info = _POTRS(L, B, lower=True, overwrite_b=False)
+    if info != 0:  # pragma: no cover - only for an illegal argument
+        raise ValueError(f"illegal value in {-info}th argument of internal potrs")
+    return X
 
 
 @dataclass(frozen=True)
@@ -153,27 +232,32 @@ class MaternProductGP:
         self.max_iter = max_iter
 
     # -- likelihood ---------------------------------------------------------------------------
-    def _nll_grad(self, p: np.ndarray, D: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+    def _nll_grad(
+        self, p: np.ndarray, D: np.ndarray, y: np.ndarray, DT: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray]:
         """Concentrated NLL and its analytic gradient in ``p = [log θ_1..log θ_d, α]``.
 
-        ``D: (n, n, d)`` absolute coordinate differences, ``y: (n,)`` standardised.
+        ``D: (n, n, d)`` absolute coordinate differences, ``y: (n,)`` standardised; ``DT`` the
+        same differences dimension-major, ``(d, n, n)`` C-contiguous (computed when omitted).
         With ``K = αR + (1−α)I``, ``v̂ = rᵀK⁻¹r/n`` and ``r = y − β̂``:
         ``NLL = ½(n log v̂ + log|K|)``; ``∂NLL/∂p = ½ Σ (K⁻¹ − aaᵀ/v̂) ⊙ ∂K/∂p`` with ``a = K⁻¹r``
         (the GLS β̂ term vanishes at its optimum), ``∂K/∂log θ_j = α R ⊙ A_j²/(1+A_j)``,
         ``∂K/∂α = R − I``.
         """
         n, _, d = D.shape
+        if DT is None:
+            DT = np.ascontiguousarray(np.moveaxis(D, -1, 0))
         theta = np.exp(p[:d])
         alpha = p[d]
-        A = D * (SQRT3 / theta)
-        R = matern32_product_corr(A)
+        c = SQRT3 / theta
+        R = _corr_dmajor(DT * c[:, None, None], overwrite=True)
         K = alpha * R
-        K[np.diag_indices(n)] = 1.0 + _JITTER
+        K.ravel()[:: n + 1] = 1.0 + _JITTER
         try:
-            L = cholesky(K, lower=True, check_finite=False)
+            L = _cholesky_lower(K)
         except LinAlgError:
             return 1e25, np.zeros_like(p)
-        Kinv = cho_solve((L, True), np.eye(n), check_finite=False)
+        Kinv = _cho_solve_lower(L, np.eye(n))
         Ki1 = Kinv.sum(axis=1)
         beta = float(Ki1 @ y) / float(Ki1.sum())
         r = y - beta
@@ -181,36 +265,44 @@ class MaternProductGP:
         v = float(r @ a) / n
         if not v > 0.0:
             return 1e25, np.zeros_like(p)
-        logdet = 2.0 * float(np.sum(np.log(np.diag(L))))
+        logdet = 2.0 * float(np.log(L.diagonal()).sum())
         nll = 0.5 * (n * math.log(v) + logdet)
         W = Kinv - np.outer(a, a) / v
         WR = W * R
-        g_theta = 0.5 * alpha * np.einsum("ij,ijk->k", WR, A * A / (1.0 + A))
-        g_alpha = 0.5 * (float(WR.sum()) - float(np.trace(W)))
-        return nll, np.concatenate([g_theta, [g_alpha]])
+        A = D * c
+        grad = np.empty(d + 1)
+        grad[:d] = 0.5 * alpha * np.einsum("ij,ijk->k", WR, A * A / (1.0 + A))
+        grad[d] = 0.5 * (float(WR.sum()) - float(W.trace()))
+        return nll, grad
 
-    def _objective(self, p: np.ndarray, D: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
+    def _objective(
+        self, p: np.ndarray, D: np.ndarray, y: np.ndarray, DT: np.ndarray | None = None
+    ) -> tuple[float, np.ndarray]:
         """What L-BFGS-B minimises: the NLL (ML) or NLL − log prior (MAP), with its gradient."""
-        f, g = self._nll_grad(p, D, y)
+        f, g = self._nll_grad(p, D, y, DT)
         if self.prior is None or f >= 1e25:
             return f, g
         pv, pg = self.prior.neg_log(p[None, :])
         return f + float(pv[0]), g + pg[0]
 
-    def _batch_objective(self, P: np.ndarray, D: np.ndarray, y: np.ndarray) -> np.ndarray:
-        vals = self._batch_nll(P, D, y)
+    def _batch_objective(
+        self, P: np.ndarray, D: np.ndarray, y: np.ndarray, DT: np.ndarray | None = None
+    ) -> np.ndarray:
+        vals = self._batch_nll(P, D, y, DT)
         if self.prior is not None:
             vals = vals + self.prior.neg_log(P)[0]
         return vals
 
     @staticmethod
-    def _batch_nll(P: np.ndarray, D: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def _batch_nll(P: np.ndarray, D: np.ndarray, y: np.ndarray, DT: np.ndarray | None = None) -> np.ndarray:
         """NLL of many parameter rows ``P: (S, d+1)`` at once (no gradient) -> ``(S,)``."""
         n, _, d = D.shape
+        if DT is None:
+            DT = np.ascontiguousarray(np.moveaxis(D, -1, 0))
         theta = np.exp(P[:, :d])
         alpha = P[:, d]
-        A = D[None, :, :, :] * (SQRT3 / theta)[:, None, None, :]
-        R = matern32_product_corr(A)  # (S, n, n)
+        C = (SQRT3 / theta).T  # (d, S)
+        R = _corr_dmajor(DT[:, None, :, :] * C[:, :, None, None], overwrite=True)  # (S, n, n)
         K = alpha[:, None, None] * R
         idx = np.arange(n)
         K[:, idx, idx] = 1.0 + _JITTER
@@ -252,6 +344,7 @@ class MaternProductGP:
         n, d = X.shape
         ys, self.y_mean_, self.y_sd_ = _standardise(y)
         D = np.abs(X[:, None, :] - X[None, :, :])
+        DT = np.ascontiguousarray(np.moveaxis(D, -1, 0))  # (d, n, n): see matern32_product_corr_dmajor
         ranges = X.max(axis=0) - X.min(axis=0)
         ranges = np.where(ranges > 0, ranges, 1.0)
         upper_theta = self.theta_upper * ranges
@@ -276,7 +369,7 @@ class MaternProductGP:
             # a prior-like posterior: constant mean, θ = the design's ranges, half nugget, unit
             # variance. EQI then favours points far from the design, i.e. it explores.
             return self._fit_flat(X, ys, ranges)
-        vals = self._batch_objective(starts, D, ys)
+        vals = self._batch_objective(starts, D, ys, DT)
         order = np.argsort(vals, kind="stable")
         best_p, best_f = starts[order[0]], float(vals[order[0]])
         for k in order[: max(1, int(self.n_refine))]:
@@ -285,7 +378,7 @@ class MaternProductGP:
             res = minimize(
                 self._objective,
                 starts[k],
-                args=(D, ys),
+                args=(D, ys, DT),
                 jac=True,
                 method="L-BFGS-B",
                 bounds=list(zip(lo, hi)),
@@ -315,14 +408,14 @@ class MaternProductGP:
     def _set_posterior(self, X: np.ndarray, ys: np.ndarray, beta: float | None, v: float | None) -> None:
         """Cholesky, GLS mean and concentrated variance for fixed θ, α (standardised ``ys``)."""
         n = X.shape[0]
-        A = np.abs(X[:, None, :] - X[None, :, :]) * (SQRT3 / self.theta_)
-        K = self.alpha_ * matern32_product_corr(A)
-        K[np.diag_indices(n)] = 1.0 + _JITTER
-        L = cholesky(K, lower=True, check_finite=False)
+        AT = np.abs(X.T[:, :, None] - X.T[:, None, :]) * (SQRT3 / self.theta_)[:, None, None]
+        K = self.alpha_ * _corr_dmajor(AT, overwrite=True)
+        K.ravel()[:: n + 1] = 1.0 + _JITTER
+        L = _cholesky_lower(K)
         if beta is None:
-            Ki1 = cho_solve((L, True), np.ones(n), check_finite=False)
+            Ki1 = _cho_solve_lower(L, np.ones(n))
             beta = float(Ki1 @ ys) / float(Ki1.sum())
-        a = cho_solve((L, True), ys - beta, check_finite=False)
+        a = _cho_solve_lower(L, ys - beta)
         if v is None:
             v = float((ys - beta) @ a) / n
         self.X_train_ = X
@@ -331,6 +424,7 @@ class MaternProductGP:
         self.LinvT_ = solve_triangular(L, np.eye(n), lower=True, check_finite=False).T
         self.c_ = SQRT3 / self.theta_
         self.Xc_ = X * self.c_
+        self.XcT_ = np.ascontiguousarray(self.Xc_.T)  # (d, n) for cross_corr
         self.a_ = a
         self.beta_s_ = beta
         self.v_s_ = v
@@ -341,8 +435,9 @@ class MaternProductGP:
 
     def cross_corr(self, Xs: np.ndarray) -> np.ndarray:
         """``Xs: (m, d)`` -> ``(m, n)`` correlations with the training points."""
-        A = np.abs((Xs * self.c_)[:, None, :] - self.Xc_[None, :, :])
-        return np.exp(-A.sum(axis=-1)) * np.prod(1.0 + A, axis=-1)
+        XsT = Xs.T * self.c_[:, None]  # (d, m); the products of (Xs * c_).T
+        AT = np.subtract(XsT[:, :, None], self.XcT_[:, None, :])
+        return _corr_dmajor(np.abs(AT, out=AT), overwrite=True)
 
     def predict(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``Xs: (m, d)`` -> ``(mean (m,), sd (m,))`` of a noisy observation, units of ``y``.

@@ -19,6 +19,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from cmaes import CMA
 
@@ -48,6 +50,114 @@ class CMAResult:
 def _can_sample_population(es: CMA) -> bool:
     """Does this ``cmaes.CMA`` have the internals :func:`_sample_population` reads?"""
     return all(hasattr(es, a) for a in ("_eigen_decomposition", "_rng", "_mean", "_sigma", "_bounds", "_n_dim"))
+
+
+_TELL_INTERNALS = (
+    "_eigen_decomposition", "_mean", "_sigma", "_n_dim", "_popsize", "_mu", "_mu_eff", "_cc", "_c1",
+    "_cmu", "_c_sigma", "_d_sigma", "_cm", "_chi_n", "_weights", "_p_sigma", "_pc", "_C", "_B", "_D",
+    "_g", "_lr_adapt", "_funhist_term", "_funhist_values",
+)
+_CMA_EPS = 1e-8  # cmaes._cma._EPS
+_CMA_SIGMA_MAX = 1e32  # cmaes._cma._SIGMA_MAX
+_CMA_MEAN_MAX = 1e32  # cmaes._cma._MEAN_MAX
+_add_reduce = np.add.reduce  # np.sum(a, axis) without its Python wrapper
+
+
+def _norm_axis0(M: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(M, axis=0)`` of a real 2-D array, the same operations (numpy's
+    ``ord=None`` vector-norm path: ``sqrt(add.reduce(x·x, axis))``)."""
+    return np.sqrt(_add_reduce(M * M, axis=0))
+
+
+def _std_axis0(X: np.ndarray) -> np.ndarray:
+    """``X.std(axis=0)`` of a float64 ``(k, d)`` array, the same operations as numpy's ``_var``
+    / ``_std`` (mean by ``add.reduce`` / k, squared deviations, ``add.reduce`` / k, ``sqrt``)
+    without their Python-level bookkeeping."""
+    k = X.shape[0]
+    m = _add_reduce(X, axis=0, keepdims=True)
+    np.true_divide(m, k, out=m)
+    x = np.subtract(X, m)
+    np.square(x, out=x)
+    r = _add_reduce(x, axis=0)
+    np.true_divide(r, k, out=r)
+    return np.sqrt(r, out=r)
+
+
+def _can_tell_population(es: CMA) -> bool:
+    """Does this ``cmaes.CMA`` have the internals :func:`_tell_population` updates (and no
+    learning-rate adaptation, which it does not do)?"""
+    return all(hasattr(es, a) for a in _TELL_INTERNALS) and not es._lr_adapt
+
+
+def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray) -> None:
+    """``es.tell(list(zip(X, losses)))``, float for float, for a ``(k, d)`` population and its
+    ``(k,)`` losses (finite; lower is better).
+
+    Why: ``CMA.tell`` checks every solution with its own ``np.all(np.abs(x) < 1e32)`` and sorts a
+    list of tuples; with the rest of its per-call overhead that was ~0.3 ms a generation, the
+    largest part of a proposal after the batched sampling (docs/bo.md). Here the checks are one
+    vectorised test, the sort is a stable ``argsort`` of the same losses (the same order as
+    ``list.sort``'s stable sort on them), and every update of ``cmaes`` 0.13's ``tell`` (mean,
+    step size, evolution paths, covariance, the function-value history that ``should_stop``
+    reads) is the same expression on the same arrays, so the CMA-ES state after it is bit for
+    bit the library's (tested against ``CMA.tell`` in ``tests/bo/test_design_infill.py``).
+    """
+    if not np.abs(X).max() < _CMA_MEAN_MAX:  # the library raises its own error for this (or NaN)
+        es.tell([(x, float(v)) for x, v in zip(X, losses)])
+        return
+    es._g += 1
+    order = np.argsort(losses, kind="stable")
+    funhist_idx = 2 * (es._g % es._funhist_term)
+    es._funhist_values[funhist_idx] = losses[order[0]]
+    es._funhist_values[funhist_idx + 1] = losses[order[-1]]
+
+    B, D = es._eigen_decomposition()
+    es._B, es._D = None, None
+
+    x_k = X[order]  # ~ N(m, σ^2 C)
+    y_k = (x_k - es._mean) / es._sigma  # ~ N(0, C)
+
+    # Selection and recombination
+    mu = es._mu
+    y_w = _add_reduce(y_k[:mu].T * es._weights[:mu], axis=1)  # eq.41 (np.sum is this reduce)
+    es._mean += es._cm * es._sigma * y_w
+
+    # Step-size control
+    C_2 = B.dot(np.diag(1 / D)).dot(B.T)  # C^(-1/2) = B D^(-1) B^T
+    c_sigma = es._c_sigma
+    es._p_sigma = (1 - c_sigma) * es._p_sigma + math.sqrt(c_sigma * (2 - c_sigma) * es._mu_eff) * C_2.dot(y_w)
+
+    p_sigma = es._p_sigma
+    norm_p_sigma = np.sqrt(p_sigma.dot(p_sigma))  # what np.linalg.norm does for a 1-D float array
+    es._sigma *= np.exp((c_sigma / es._d_sigma) * (norm_p_sigma / es._chi_n - 1))
+    es._sigma = min(es._sigma, _CMA_SIGMA_MAX)
+
+    # Covariance matrix adaption
+    n_dim = es._n_dim
+    h_sigma_cond_left = norm_p_sigma / math.sqrt(1 - (1 - c_sigma) ** (2 * (es._g + 1)))
+    h_sigma_cond_right = (1.4 + 2 / (n_dim + 1)) * es._chi_n
+    h_sigma = 1.0 if h_sigma_cond_left < h_sigma_cond_right else 0.0  # (p.28)
+
+    cc = es._cc
+    es._pc = (1 - cc) * es._pc + h_sigma * math.sqrt(cc * (2 - cc) * es._mu_eff) * y_w  # (eq.45)
+
+    weights = es._weights
+    w_io = weights * np.where(  # (eq.46)
+        weights >= 0,
+        1,
+        n_dim / (_norm_axis0(C_2.dot(y_k.T)) ** 2 + _CMA_EPS),
+    )
+
+    delta_h_sigma = (1 - h_sigma) * cc * (2 - cc)  # (p.28)
+
+    # (eq.47)
+    rank_one = np.outer(es._pc, es._pc)
+    rank_mu = _add_reduce(w_io.reshape(-1, 1, 1) * np.einsum("...i,...j->...ij", y_k, y_k), axis=0)
+    es._C = (
+        (1 + es._c1 * delta_h_sigma - es._c1 - es._cmu * np.sum(weights)) * es._C
+        + es._c1 * rank_one
+        + es._cmu * rank_mu
+    )
 
 
 def _sample_population(es: CMA) -> np.ndarray:
@@ -122,11 +232,15 @@ class _Lane:
         """
         st = self.settings
         # cmaes minimises; -inf (EQI = 0) becomes a large finite loss, ranked last
-        self.es.tell([(x, float(-v) if np.isfinite(v) else 1e300) for x, v in zip(X, vals)])
+        losses = np.where(np.isfinite(vals), -vals, 1e300)
+        if _can_tell_population(self.es):
+            _tell_population(self.es, X, losses)
+        else:
+            self.es.tell([(x, float(v)) for x, v in zip(X, losses)])
         self.gens += 1
-        best = float(np.max(vals))
+        best = float(vals.max())
         self.history.append(best if not self.history else max(best, self.history[-1]))
-        converged = bool(np.all(X.std(axis=0) < st.tol_x)) or (
+        converged = bool((_std_axis0(X) < st.tol_x).all()) or (
             len(self.history) > 10 and self.history[-1] - self.history[-11] < st.tol_fun
         )
         stop = converged or self.gens >= cap or (self.gens % 5 == 0 and self.es.should_stop())

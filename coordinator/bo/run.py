@@ -22,7 +22,7 @@ import numpy as np
 
 from coordinator.bo.config import ALLOWED_TRANSITIONS, BOConfig, Phase, Proposal, RunResult
 from coordinator.bo.design import maximin_lhs
-from coordinator.bo.eqi import log_ei, log_eqi, quantile_min
+from coordinator.bo.eqi import LogEQI, log_ei, quantile_min
 from coordinator.bo.gp import GPPrior, MaternProductGP, SklearnARDGP
 from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
@@ -317,6 +317,7 @@ class BORun:
         x_best = U[i_best]
         # points already pending (asked earlier, not told): fantasise them before proposing
         believer_U = [self.space.to_unit(np.array(x)) for _, x in sorted(self._pending.items())]
+        log_eqi = LogEQI(q_min, tau2, self.config.beta, self.config.eqi_variant)  # = eqi.log_eqi
         out: list[list[float]] = []
         for _ in range(k):
             model = gp
@@ -330,7 +331,7 @@ class BORun:
                     mu, s = model.predict(Xc)  # EI of the latent process: s_n² = s² − τ²
                     return log_ei(mu, np.sqrt(np.maximum(s * s - tau2, 0.0)), q_min)
                 mu, s = posterior(model, Xc)
-                return log_eqi(mu, s, q_min, tau2, self.config.beta, self.config.eqi_variant)
+                return log_eqi(mu, s)
 
             res = maximise(crit, x_best, self._rng, self._cma_settings())
             out.append(self._unit_to_raw(res.x))
