@@ -33,7 +33,9 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import LinAlgError, get_lapack_funcs, solve_triangular
@@ -127,6 +129,90 @@ def _corr_dmajor(AT: np.ndarray, overwrite: bool) -> np.ndarray:
 
 
 _POTRF, _POTRS = get_lapack_funcs(("potrf", "potrs"), (np.empty((1, 1)),))
+
+
+def _scipy_lbfgsb_loop_known() -> bool:
+    """Is this scipy's ``_minimize_lbfgsb`` the loop :func:`_lbfgsb` reproduces (scipy 1.15–1.17:
+    the C ``setulb`` with ``ln_task``)? Otherwise the engine calls ``scipy.optimize.minimize``."""
+    try:
+        import scipy
+        from scipy.optimize import _lbfgsb as lbfgsb_ext  # noqa: F401
+
+        major, minor = (int(v) for v in scipy.__version__.split(".")[:2])
+        return (major, minor) in {(1, 15), (1, 16), (1, 17)} and "ln_task" in (lbfgsb_ext.setulb.__doc__ or "")
+    except Exception:  # pragma: no cover - any doubt: use minimize
+        return False
+
+
+_LBFGSB_FAST = _scipy_lbfgsb_loop_known()
+
+
+def _lbfgsb(
+    fg: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    maxiter: int,
+) -> tuple[np.ndarray, float]:
+    """``minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
+    options={"maxiter": maxiter})`` -> ``(res.x, res.fun)``, the same iterates.
+
+    Why: at n = 30 the likelihood costs ~0.1 ms, and ``minimize``'s wrappers (``MemoizeJac``,
+    ``ScalarFunction``, bounds standardisation, the result object) cost about half as much again
+    per evaluation. This is scipy 1.15–1.17's own ``_minimize_lbfgsb`` loop around its ``setulb``
+    (default ``maxcor`` 10, ``ftol`` 2.2e-9, ``gtol`` 1e-5, ``maxls`` 20, ``maxfun`` 15000; finite
+    bounds on every variable) with the same evaluation points: ``x0`` clipped into the box and
+    evaluated once, then wherever ``setulb`` asks, the previous values reused when it asks at
+    the same point. Checked against ``minimize`` in ``tests/bo/test_gp.py``; any other scipy
+    uses ``minimize`` itself.
+    """
+    if not _LBFGSB_FAST:
+        res = minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)), options={"maxiter": maxiter})
+        return res.x, res.fun
+    from scipy.optimize import _lbfgsb as lbfgsb_ext
+
+    m, maxls, maxfun = 10, 20, 15000
+    factr = 2.2204460492503131e-09 / np.finfo(float).eps
+    pgtol = 1e-5
+    x = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
+    n = x.shape[0]
+    sf_x = x.astype(np.float64)
+    sf_f, sf_g = fg(np.copy(sf_x))
+    sf_g = np.atleast_1d(sf_g)
+    nfev = 1
+    nbd = np.full(n, 2, np.int32)  # both bounds finite
+    low_bnd = np.array(lo, dtype=np.float64)
+    upper_bnd = np.array(hi, dtype=np.float64)
+    x = np.array(x, dtype=np.float64)
+    f: Any = np.array(0.0, dtype=np.float64)
+    g = np.zeros((n,), dtype=np.float64)
+    wa = np.zeros(2 * m * n + 5 * n + 11 * m * m + 8 * m, np.float64)
+    iwa = np.zeros(3 * n, dtype=np.int32)
+    task = np.zeros(2, dtype=np.int32)
+    ln_task = np.zeros(2, dtype=np.int32)
+    lsave = np.zeros(4, dtype=np.int32)
+    isave = np.zeros(44, dtype=np.int32)
+    dsave = np.zeros(29, dtype=np.float64)
+    n_iterations = 0
+    while True:
+        g = g.astype(np.float64)
+        lbfgsb_ext.setulb(m, x, low_bnd, upper_bnd, nbd, f, g, factr, pgtol, wa, iwa, task, lsave, isave, dsave, maxls, ln_task)
+        if task[0] == 3:
+            if not np.array_equal(x, sf_x):
+                sf_x = x.astype(np.float64)
+                sf_f, sf_g = fg(np.copy(sf_x))
+                sf_g = np.atleast_1d(sf_g)
+                nfev += 1
+            f, g = sf_f, sf_g
+        elif task[0] == 1:
+            n_iterations += 1
+            if n_iterations >= maxiter:
+                task[0], task[1] = 5, 504
+            elif nfev > maxfun:
+                task[0], task[1] = 5, 502
+        else:
+            break
+    return x, f
 
 
 def _cholesky_lower(K: np.ndarray) -> np.ndarray:
@@ -375,17 +461,11 @@ class MaternProductGP:
         for k in order[: max(1, int(self.n_refine))]:
             if not np.isfinite(vals[k]):
                 continue
-            res = minimize(
-                self._objective,
-                starts[k],
-                args=(D, ys, DT),
-                jac=True,
-                method="L-BFGS-B",
-                bounds=list(zip(lo, hi)),
-                options={"maxiter": self.max_iter},
+            res_x, res_fun = _lbfgsb(
+                lambda q: self._objective(q, D, ys, DT), starts[k], lo, hi, self.max_iter
             )
-            if np.isfinite(res.fun) and res.fun < best_f:
-                best_p, best_f = np.clip(res.x, lo, hi), float(res.fun)
+            if np.isfinite(res_fun) and res_fun < best_f:
+                best_p, best_f = np.clip(res_x, lo, hi), float(res_fun)
         if not np.isfinite(best_f):
             raise FloatingPointError("GP likelihood is not finite at any start (degenerate design)")
         self.X_train_ = X

@@ -83,13 +83,19 @@ def _std_axis0(X: np.ndarray) -> np.ndarray:
     return np.sqrt(r, out=r)
 
 
+def _tell_constants(es: CMA) -> tuple[object, ...]:
+    """What ``CMA.tell`` recomputes every generation from constants: ``np.sum(weights)`` (the
+    same float) and the mask ``weights >= 0``."""
+    return np.sum(es._weights), es._weights >= 0
+
+
 def _can_tell_population(es: CMA) -> bool:
     """Does this ``cmaes.CMA`` have the internals :func:`_tell_population` updates (and no
     learning-rate adaptation, which it does not do)?"""
     return all(hasattr(es, a) for a in _TELL_INTERNALS) and not es._lr_adapt
 
 
-def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray) -> None:
+def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray, consts: tuple[object, ...] | None = None) -> None:
     """``es.tell(list(zip(X, losses)))``, float for float, for a ``(k, d)`` population and its
     ``(k,)`` losses (finite; lower is better).
 
@@ -101,10 +107,12 @@ def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray) -> None:
     step size, evolution paths, covariance, the function-value history that ``should_stop``
     reads) is the same expression on the same arrays, so the CMA-ES state after it is bit for
     bit the library's (tested against ``CMA.tell`` in ``tests/bo/test_design_infill.py``).
+    ``consts`` is :func:`_tell_constants` of ``es`` (computed here when omitted).
     """
-    if not np.abs(X).max() < _CMA_MEAN_MAX:  # the library raises its own error for this (or NaN)
-        es.tell([(x, float(v)) for x, v in zip(X, losses)])
+    if not (X.max() < _CMA_MEAN_MAX and X.min() > -_CMA_MEAN_MAX):  # all |x| < 1e32, no NaN
+        es.tell([(x, float(v)) for x, v in zip(X, losses)])  # the library raises its own error
         return
+    sum_w, w_nonneg = consts if consts is not None else _tell_constants(es)
     es._g += 1
     order = np.argsort(losses, kind="stable")
     funhist_idx = 2 * (es._g % es._funhist_term)
@@ -143,7 +151,7 @@ def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray) -> None:
 
     weights = es._weights
     w_io = weights * np.where(  # (eq.46)
-        weights >= 0,
+        w_nonneg,
         1,
         n_dim / (_norm_axis0(C_2.dot(y_k.T)) ** 2 + _CMA_EPS),
     )
@@ -151,10 +159,12 @@ def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray) -> None:
     delta_h_sigma = (1 - h_sigma) * cc * (2 - cc)  # (p.28)
 
     # (eq.47)
-    rank_one = np.outer(es._pc, es._pc)
-    rank_mu = _add_reduce(w_io.reshape(-1, 1, 1) * np.einsum("...i,...j->...ij", y_k, y_k), axis=0)
+    pc = es._pc
+    rank_one = pc[:, None] * pc[None, :]  # np.outer's own expression
+    # the einsum "...i,...j->...ij" of the library sums nothing: each entry is one product
+    rank_mu = _add_reduce(w_io.reshape(-1, 1, 1) * (y_k[:, :, None] * y_k[:, None, :]), axis=0)
     es._C = (
-        (1 + es._c1 * delta_h_sigma - es._c1 - es._cmu * np.sum(weights)) * es._C
+        (1 + es._c1 * delta_h_sigma - es._c1 - es._cmu * sum_w) * es._C
         + es._c1 * rank_one
         + es._cmu * rank_mu
     )
@@ -177,9 +187,10 @@ def _sample_population(es: CMA) -> np.ndarray:
     BD = B.dot(np.diag(D))
     n, k = es._n_dim, es.population_size
     Z = es._rng.randn(k, n)
-    Y = np.empty((k, n))
-    for i in range(k):
-        Y[i] = BD.dot(Z[i])
+    # each row BD·Z[i] as its own matrix-vector product: matmul over a stack of column vectors
+    # calls the same BLAS gemv as ``BD.dot(Z[i])`` row by row (a plain ``Z @ BD.T`` is a gemm,
+    # whose sums are ordered differently)
+    Y = np.matmul(BD, Z[:, :, None])[:, :, 0]
     X = es._mean + es._sigma * Y
     if es._bounds is not None:
         lo, hi = es._bounds[:, 0], es._bounds[:, 1]
@@ -208,9 +219,13 @@ class _Lane:
         )
         self.gens = 0
         self.history: list[float] = []
+        # checked once per CMA object (24 hasattr calls cost more than a generation's update)
+        self.batch_ask = self.settings.max_resampling == 0 and _can_sample_population(self.es)
+        self.batch_tell = _can_tell_population(self.es)
+        self.tell_consts = _tell_constants(self.es) if self.batch_tell else None
 
     def ask(self) -> np.ndarray:
-        if self.settings.max_resampling == 0 and _can_sample_population(self.es):
+        if self.batch_ask:
             return _sample_population(self.es)
         return np.array([self.es.ask() for _ in range(self.es.population_size)])
 
@@ -233,8 +248,8 @@ class _Lane:
         st = self.settings
         # cmaes minimises; -inf (EQI = 0) becomes a large finite loss, ranked last
         losses = np.where(np.isfinite(vals), -vals, 1e300)
-        if _can_tell_population(self.es):
-            _tell_population(self.es, X, losses)
+        if self.batch_tell:
+            _tell_population(self.es, X, losses, self.tell_consts)
         else:
             self.es.tell([(x, float(v)) for x, v in zip(X, losses)])
         self.gens += 1
