@@ -119,7 +119,7 @@ def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray, consts: tuple[o
     es._funhist_values[funhist_idx] = losses[order[0]]
     es._funhist_values[funhist_idx + 1] = losses[order[-1]]
 
-    B, D = es._eigen_decomposition()
+    B, D = _eigen_decomposition(es)
     es._B, es._D = None, None
 
     x_k = X[order]  # ~ N(m, σ^2 C)
@@ -170,7 +170,40 @@ def _tell_population(es: CMA, X: np.ndarray, losses: np.ndarray, consts: tuple[o
     )
 
 
-def _sample_population(es: CMA) -> np.ndarray:
+try:  # numpy's own LAPACK gufunc behind np.linalg.eigh (its Python wrapper costs ~5 µs a call)
+    from numpy.linalg import _umath_linalg
+
+    _EIGH_LO = _umath_linalg.eigh_lo
+except (ImportError, AttributeError):  # pragma: no cover - another numpy: use np.linalg.eigh
+    _EIGH_LO = None
+
+
+def _raise_nonconvergence(err: object, flag: object) -> None:
+    raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+
+def _eigh(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.linalg.eigh(C)`` of a float64 matrix: the same gufunc call, errors raised alike."""
+    if _EIGH_LO is None:  # pragma: no cover
+        return np.linalg.eigh(C)
+    with np.errstate(call=_raise_nonconvergence, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _EIGH_LO(C, signature="d->dd")
+
+
+def _eigen_decomposition(es: CMA) -> tuple[np.ndarray, np.ndarray]:
+    """``es._eigen_decomposition()`` of ``cmaes`` 0.13 (the same operations; caches ``B``, ``D``
+    on ``es`` and symmetrises ``C`` as it does), calling :func:`_eigh`."""
+    if es._B is not None and es._D is not None:
+        return es._B, es._D
+    es._C = (es._C + es._C.T) / 2
+    D2, B = _eigh(es._C)
+    D = np.sqrt(np.where(D2 < 0, _CMA_EPS, D2))
+    es._C = np.dot(np.dot(B, np.diag(D**2)), B.T)
+    es._B, es._D = B, D
+    return B, D
+
+
+def _sample_population(es: CMA, own_eigen: bool = False) -> np.ndarray:
     """One generation's samples, bit for bit what ``es.ask()`` returns called
     ``es.population_size`` times with no resampling (``n_max_resampling = 0``).
 
@@ -178,12 +211,14 @@ def _sample_population(es: CMA) -> np.ndarray:
     sample, which was a third of a proposal's time (docs/bo.md). Here the matrix is built once,
     the normal draws come from the same ``RandomState`` in one call (the same stream: the
     legacy generator fills arrays value by value), each sample's ``B·diag(D)·z`` is the same
-    matrix-vector product, and the shift, scale and clip to the box are the same element-wise
-    operations, so a run's proposals do not change (tested against ``CMA.ask`` in
-    ``tests/bo/test_design_infill.py``). Reads ``cmaes`` internals (checked by
-    :func:`_can_sample_population`; without them the lane falls back to ``ask``).
+    BLAS matrix-vector product (one ``matmul`` over the stack of draws: a gemv per sample), and
+    the shift, scale and clip to the box are the same element-wise operations, so a run's
+    proposals do not change (tested against ``CMA.ask`` in ``tests/bo/test_design_infill.py``).
+    Reads ``cmaes`` internals (checked by :func:`_can_sample_population`; without them the lane
+    falls back to ``ask``). ``own_eigen``: decompose ``C`` with :func:`_eigen_decomposition`
+    (the library's steps, without ``np.linalg.eigh``'s wrapper) instead of the library's method.
     """
-    B, D = es._eigen_decomposition()
+    B, D = _eigen_decomposition(es) if own_eigen else es._eigen_decomposition()
     BD = B.dot(np.diag(D))
     n, k = es._n_dim, es.population_size
     Z = es._rng.randn(k, n)
@@ -226,7 +261,7 @@ class _Lane:
 
     def ask(self) -> np.ndarray:
         if self.batch_ask:
-            return _sample_population(self.es)
+            return _sample_population(self.es, own_eigen=self.batch_tell)
         return np.array([self.es.ask() for _ in range(self.es.population_size)])
 
     def tell(
