@@ -41,7 +41,12 @@ def true_p(u: np.ndarray) -> float:
 
 # the infill search before BO state version 3 (docs/bo.md), timed beside the default
 INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
-SETUPS = {"map": {"gp_fit": "map"}, "ml": {"gp_fit": "ml"}, "map_v2": {"gp_fit": "map", **INFILL_V2}}
+SETUPS = {
+    "map": {"gp_fit": "map"},
+    "ml": {"gp_fit": "ml"},
+    "map_v2": {"gp_fit": "map", **INFILL_V2},
+    "tol02": {"gp_fit": "map", "cma_tol_fun": 0.2},  # a 20 % log-EQI plateau (bo_quality.py: bo_tol02)
+}
 
 
 def time_one(n: int, seed: int, kernel: str, variant: str, setup: str = "map") -> float:

@@ -165,6 +165,8 @@ MAP = {  # the defaults since the MAP change (see docs/bo.md)
 # log-EQI plateau.
 INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
 INFILL_V3 = {"cma_restart_only_best": True, "cma_max_resampling": 0, "cma_tol_fun": 0.05}
+# a 20 % log-EQI plateau instead of 5 % (issue 18's cheaper proposals: ~30-40 % fewer CMA-ES generations)
+INFILL_TOL02 = {**INFILL_V3, "cma_tol_fun": 0.2}
 METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     # every BO setting is spelled out, so a method's figures do not move with the defaults
     "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V3),
@@ -172,6 +174,7 @@ METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy", **INFILL_V3),
     # not the paper's criterion: expected improvement of the latent process below EQI's q_min
     "bo_ei": lambda p, s: run_bo(p, s, infill_criterion="ei", eqi_sd="noisy", **MAP, **INFILL_V3),
+    "bo_tol02": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_TOL02),
     # the rows below use the infill search before version 3 (their documented figures)
     "bo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V2),
     "bo_mlrmbo_infill_v2": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V2),

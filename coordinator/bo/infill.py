@@ -55,7 +55,7 @@ def _can_sample_population(es: CMA) -> bool:
 _TELL_INTERNALS = (
     "_eigen_decomposition", "_mean", "_sigma", "_n_dim", "_popsize", "_mu", "_mu_eff", "_cc", "_c1",
     "_cmu", "_c_sigma", "_d_sigma", "_cm", "_chi_n", "_weights", "_p_sigma", "_pc", "_C", "_B", "_D",
-    "_g", "_lr_adapt", "_funhist_term", "_funhist_values",
+    "_g", "_lr_adapt", "_funhist_term", "_funhist_values", "_tolfun", "_tolx", "_tolxup", "_tolconditioncov",
 )
 _CMA_EPS = 1e-8  # cmaes._cma._EPS
 _CMA_SIGMA_MAX = 1e32  # cmaes._cma._SIGMA_MAX
@@ -203,6 +203,27 @@ def _eigen_decomposition(es: CMA) -> tuple[np.ndarray, np.ndarray]:
     return B, D
 
 
+def _should_stop(es: CMA) -> bool:
+    """``es.should_stop()`` of ``cmaes`` 0.13: the same tests on the same floats, in the same order
+    (function-value range, tolx, divergence, no-effect coordinate and axis, condition number),
+    with :func:`_eigen_decomposition` and without the wrappers of ``np.all`` / ``np.max``."""
+    B, D = _eigen_decomposition(es)
+    dC = es._C.diagonal()
+    if es._g > es._funhist_term and es._funhist_values.max() - es._funhist_values.min() < es._tolfun:
+        return True
+    if (es._sigma * dC < es._tolx).all() and (es._sigma * es._pc < es._tolx).all():
+        return True
+    if es._sigma * D.max() > es._tolxup:
+        return True
+    mean = es._mean
+    if (mean == mean + (0.2 * es._sigma * np.sqrt(dC))).any():
+        return True
+    i = es._g % es._n_dim
+    if (mean == mean + (0.1 * es._sigma * D[i] * B[:, i])).all():
+        return True
+    return bool(D.max() / D.min() > es._tolconditioncov)
+
+
 def _sample_population(es: CMA, own_eigen: bool = False) -> np.ndarray:
     """One generation's samples, bit for bit what ``es.ask()`` returns called
     ``es.population_size`` times with no resampling (``n_max_resampling = 0``).
@@ -293,7 +314,9 @@ class _Lane:
         converged = bool((_std_axis0(X) < st.tol_x).all()) or (
             len(self.history) > 10 and self.history[-1] - self.history[-11] < st.tol_fun
         )
-        stop = converged or self.gens >= cap or (self.gens % 5 == 0 and self.es.should_stop())
+        stop = converged or self.gens >= cap or (
+            self.gens % 5 == 0 and (_should_stop(self.es) if self.batch_tell else self.es.should_stop())
+        )
         if not stop:
             return True
         end = np.clip(self.es.mean, 0.0, 1.0)
@@ -346,11 +369,11 @@ def maximise(
     ends: list[np.ndarray] = []
     while lanes:
         pops = [lane.ask() for lane in lanes]
-        allX = np.vstack(pops)
+        allX = np.concatenate(pops) if len(pops) > 1 else pops[0]  # np.vstack of (k, d) arrays
         allv = np.asarray(f(allX), dtype=float)
         n_evals += allX.shape[0]
         n_gens += len(lanes)
-        i = int(np.argmax(allv))
+        i = int(allv.argmax())
         if allv[i] > best_v:
             best_v, best_x = float(allv[i]), allX[i].copy()
         keep = []

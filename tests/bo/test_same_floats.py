@@ -124,7 +124,21 @@ def test_tell_population_equals_cmaes_tell(popsize: int | None) -> None:
         for u, v in zip(_cma_state(a), _cma_state(b)):
             assert _same(u, v)
         if gen % 5 == 4:
-            assert a.should_stop() == b.should_stop()
+            assert a.should_stop() == I._should_stop(b)
+            for u, v in zip(_cma_state(a), _cma_state(b)):
+                assert _same(u, v)
+    # a flat criterion: the function-value range test stops both, the same generation
+    stops = []
+    for gen in range(60):
+        Xa = np.array([a.ask() for _ in range(a.population_size)])
+        Xb = I._sample_population(b, own_eigen=True)
+        losses = np.ones(Xa.shape[0])
+        a.tell([(x, float(v)) for x, v in zip(Xa, losses)])
+        I._tell_population(b, Xb, losses)
+        sa, sb = a.should_stop(), I._should_stop(b)
+        assert sa == sb
+        stops.append(sa)
+    assert any(stops) and not all(stops)
 
 
 def test_eigen_std_and_norm_helpers_equal_the_library() -> None:
