@@ -129,10 +129,11 @@ def main() -> None:
     ap.add_argument("--kernel", default="matern32", choices=["matern32", "sklearn_ard_matern"])
     ap.add_argument("--variant", default="picheny", choices=["picheny", "mlrmbo"])
     ap.add_argument(
-        "--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS),
+        "--setups", nargs="+", default=["map", "ml", "map_v2"], choices=list(SETUPS),
         help="matern32 set-ups to time, interleaved seed by seed in this one run: map (the "
         "default), ml (the paper's fit), map_v2 (the default fit with the infill search before "
-        "state version 3); default: all three",
+        "state version 3), tol02 (a 20 %% log-EQI plateau, screened and not adopted: docs/bo.md); "
+        "default: the first three",
     )
     ap.add_argument(
         "--baseline", type=Path, default=None,

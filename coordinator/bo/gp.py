@@ -198,7 +198,7 @@ def _lbfgsb(
         g = g.astype(np.float64)
         lbfgsb_ext.setulb(m, x, low_bnd, upper_bnd, nbd, f, g, factr, pgtol, wa, iwa, task, lsave, isave, dsave, maxls, ln_task)
         if task[0] == 3:
-            if not np.array_equal(x, sf_x):
+            if not (x == sf_x).all():  # np.array_equal for two (n,) float arrays
                 sf_x = x.astype(np.float64)
                 sf_f, sf_g = fg(np.copy(sf_x))
                 sf_g = np.atleast_1d(sf_g)
@@ -259,12 +259,13 @@ class GPPrior:
 
     def neg_log(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``P: (S, d+1)`` rows ``[log θ_1..log θ_d, α]`` -> (``(S,)`` −log prior, ``(S, d+1)`` gradient)."""
-        P = np.atleast_2d(np.asarray(P, dtype=float))
+        if not (isinstance(P, np.ndarray) and P.ndim == 2 and P.dtype == np.float64):
+            P = np.atleast_2d(np.asarray(P, dtype=float))
         d = P.shape[1] - 1
         zt = (P[:, :d] - self.theta_loc) / self.theta_scale
-        a = np.clip(P[:, d], 1e-12, 1.0 - 1e-12)
+        a = np.minimum(np.maximum(P[:, d], 1e-12), 1.0 - 1e-12)  # np.clip's values
         zl = (np.log1p(-a) - np.log(a) - self.noise_loc) / self.noise_scale
-        val = 0.5 * np.sum(zt * zt, axis=1) + 0.5 * zl * zl
+        val = 0.5 * np.add.reduce(zt * zt, axis=1) + 0.5 * zl * zl  # np.sum is this reduce
         grad = np.empty_like(P)
         grad[:, :d] = zt / self.theta_scale
         # d log((1−α)/α)/dα = −1/(α(1−α))
@@ -524,7 +525,8 @@ class MaternProductGP:
 
         ``mean = β + c(x)ᵀC⁻¹(y − β)``, ``sd² = σ² + τ² − c(x)ᵀC⁻¹c(x)`` (rounding below 0 -> 0).
         """
-        Xs = np.atleast_2d(np.asarray(Xs, dtype=float))
+        if not (isinstance(Xs, np.ndarray) and Xs.ndim == 2 and Xs.dtype == np.float64):
+            Xs = np.atleast_2d(np.asarray(Xs, dtype=float))
         rho = self.cross_corr(Xs)  # (m, n)
         mean_s = self.beta_s_ + self.alpha_ * (rho @ self.a_)
         V = rho @ self.LinvT_  # rows: L⁻¹ρ(x)
