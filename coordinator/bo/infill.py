@@ -12,6 +12,12 @@ below ``tol_x``, or the best value improving by less than ``tol_fun`` over 10 ge
 An IPOP restart is given only to the lane (start) that holds the best value found so far, and is
 skipped when a run converged to the point where its previous run ended: restarting there would
 only repeat the work ("fewer restarts when converged").
+
+Speed (issue 18): a ``CMA``'s generation is sampled (:func:`_sample_population`), told
+(:func:`_tell_population`) and checked (:func:`_should_stop`) by vectorised code working on the
+library's own state, with the library's expressions on the same arrays, so every float is the one
+``CMA.ask`` / ``tell`` / ``should_stop`` would give (tests/bo/test_same_floats.py); a ``CMA``
+without those internals (another ``cmaes``) is driven through its public methods.
 """
 
 from __future__ import annotations
