@@ -30,3 +30,15 @@ def test_proposals_identical_to_recorded_main(name: str) -> None:
     for g, w in zip(got["proposals"], want["proposals"]):
         assert g == w, f"case {name}: iteration {w[0]} proposed {g[1]}, recorded {w[1]}"
     assert got["state"] == want["state"]
+
+
+def test_fallback_paths_propose_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the library paths forced (scipy's ``minimize``, ``cmaes``'s own ``tell`` /
+    ``should_stop`` / eigendecomposition, as for another scipy or cmaes) the engine still
+    reproduces the recorded proposals."""
+    from coordinator.bo import gp, infill
+
+    monkeypatch.setattr(gp, "_LBFGSB_FAST", False)
+    monkeypatch.setattr(infill, "_can_tell_population", lambda es: False)
+    for name in ("default_n30", "batch3"):
+        assert run_case(name) == RECORDED[name]
