@@ -156,11 +156,9 @@ def main() -> None:  # noqa: C901
         for name in objects:
             if (name, f"r{i}") not in done:
                 jobs.append((name, f"r{i}", p, 1000 + i, settings))
-    if args.retest:
-        for i, p in enumerate(sets):
-            for name in objects:
-                if (name, f"t{i}") not in done:
-                    jobs.append((name, f"t{i}", p, 3000 + i, settings))
+        for name in objects if args.retest else []:  # the retest of set i right after it
+            if (name, f"t{i}") not in done:
+                jobs.append((name, f"t{i}", p, 3000 + i, settings))
     print(f"{len(jobs)} evaluations to run ({len(done)} already done), settings {settings}", flush=True)
     for name in objects:  # decompose every mesh once, before the pool forks
         from worker.sim.assets import prepare_assets
