@@ -1,0 +1,186 @@
+"""Transfer BO (coordinator.meta.transfer) against plain BO and the paper's bounds, on synthetic
+sibling problems whose shared structure is known (coordinator.meta.siblings).
+
+Per seed: one target landscape (9-D, the default space, 3 relevant parameters, a main peak of
+0.95 and a secondary one of 0.45) and its sources, each optimised first by **2 plain BO runs**
+(the engine's defaults, 10 + 20 + 5, as the paper campaign's `known_runs: 2`):
+
+- ``matched``: the target's optimum moved a little, other height and width (transfers);
+- ``decoy``: the peak heights swapped: the source's optimum is the target's *secondary* peak;
+- ``unrelated``: one peak elsewhere, over other parameters;
+- ``mixed``: the matched and the unrelated sources together (which one does transfer trust?).
+
+Conditions, each a run of 10 + 20 + 5 evaluations on the target (scores: 100·Binomial(15, p)/15):
+``none`` (plain BO, default bounds); ``bounds`` (the paper: BO inside the DvdM + Wilcoxon box of
+the source's pooled search iterations; for ``mixed`` the matched source's box); ``seed`` (Petit
+2018: the source's 3 best observed points seeded into the initial design); ``rgpe``
+(TransferRun with the ranking-weighted ensemble alone: no seeds, no box); ``rgpe_seed`` (the
+ensemble + 3 seed points); ``transfer`` (TransferRun's defaults: ensemble + 3 seed points + 3
+initial points inside the sources' boxes + the trust-gated box).
+
+Reported per family and condition, over the seeds: the mean ± se of the **true** score 100·p of
+the point each run returns, the paired difference with ``none`` (mean ± se, wins/losses), the
+initial-design mean (observed scores of the 10 initial points) and the search evaluations each
+needs until a point whose true score reaches ``none``'s final mean of that seed (30 + 1 if never).
+For ``mixed``: the matched source's mean weight over the infill proposals.
+
+Run: ``nice -n 10 python benchmarks/transfer_synthetic.py --seeds 30 --jobs 2 --json out.json``
+(``--quick``: 4 seeds). All random choices derive from the seed: a rerun prints the same figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from coordinator.bo import BOConfig, BORun  # noqa: E402
+from coordinator.meta.bounds import reduce_bounds  # noqa: E402
+from coordinator.meta.siblings import Landscape, sibling_family  # noqa: E402
+from coordinator.meta.transfer import SourceRun, TransferConfig, TransferRun  # noqa: E402
+from shared.space import DEFAULT_SPACE as SPACE  # noqa: E402
+
+FAMILIES = ("matched", "decoy", "unrelated", "mixed")
+CONDITIONS = ("none", "bounds", "seed", "rgpe", "rgpe_seed", "transfer")
+TRANSFER = {
+    "rgpe": TransferConfig(n_seed=0, n_box_init=0, box=False),
+    "rgpe_seed": TransferConfig(n_box_init=0, box=False),
+    "transfer": TransferConfig(),
+}
+CFG = BOConfig()
+
+
+def drive(run: BORun, land: Landscape, rng: np.random.Generator) -> dict[str, Any]:
+    """Run to the end; returns the true score of the result, the observed initial mean and the
+    true score of every search evaluation in order."""
+    true_trace: list[float] = []
+    init: list[float] = []
+    while not run.done:
+        for q in run.ask():
+            u = SPACE.to_unit(np.array([q.params[n] for n in SPACE.names]))
+            s = land.score(u, rng)
+            if q.iteration < CFG.n_search:
+                true_trace.append(100.0 * land.p(u))
+                if q.iteration < CFG.n_init:
+                    init.append(s)
+            run.tell(q.iteration, s)
+    u = SPACE.to_unit(np.array([run.result.best_params[n] for n in SPACE.names]))
+    return {"final": 100.0 * land.p(u), "init_mean": float(np.mean(init)), "trace": true_trace}
+
+
+def source_runs(fam: Any, kind: str, seed: int) -> list[SourceRun]:
+    out = []
+    for k in range(2):
+        r = BORun(SPACE, CFG, seed=10_000 + 100 * seed + 10 * FAMILIES.index(kind) + k)
+        drive(r, fam.source(kind), np.random.default_rng([seed, 7, FAMILIES.index(kind), k]))
+        out.append(SourceRun.from_run(kind, r))
+    return out
+
+
+def bounds_space(runs: list[SourceRun], seed: int) -> Any:
+    X = np.concatenate([np.asarray([[p[n] for n in SPACE.names] for p in r.points]) for r in runs])
+    y = np.concatenate([np.asarray(r.scores, dtype=float) for r in runs])
+    return reduce_bounds(SPACE.to_unit(X), y, SPACE, rng=seed).space
+
+
+def one_seed(seed: int) -> dict[str, Any]:
+    fam = sibling_family(seed)
+    t0 = time.perf_counter()
+    src = {k: source_runs(fam, k, seed) for k in ("matched", "decoy", "unrelated")}
+    src["mixed"] = src["matched"] + src["unrelated"]
+    noise = lambda: np.random.default_rng([seed, 99])  # noqa: E731  same noise stream for every condition
+    out: dict[str, Any] = {"seed": seed, "none": drive(BORun(SPACE, CFG, seed=seed), fam.target, noise())}
+    for fname in FAMILIES:
+        runs = src[fname]
+        res: dict[str, Any] = {}
+        main = src["matched"] if fname == "mixed" else runs
+        res["bounds"] = drive(BORun(bounds_space(main, seed), CFG, seed=seed), fam.target, noise())
+        best = sorted(((s, p) for r in main for p, s in zip(r.points, r.scores)), key=lambda t: -t[0])[:3]
+        res["seed"] = drive(BORun(SPACE, CFG, seed=seed, seed_points=[p for _, p in best]), fam.target, noise())
+        for cond, tc in TRANSFER.items():
+            run = TransferRun(SPACE, runs, CFG, tc, seed=seed)
+            res[cond] = drive(run, fam.target, noise())
+            inf = [t["weights"] for t in run.trust if t["phase"] == "infill"]
+            res[cond]["weights"] = {k: float(np.mean([w[k] for w in inf])) for k in inf[0]}
+            res[cond]["box_share"] = float(np.mean([t["box"] is not None for t in run.trust if t["phase"] == "infill"]))
+        out[fname] = res
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def evals_to_reach(trace: list[float], level: float) -> int:
+    best = -math.inf
+    for i, v in enumerate(trace):
+        best = max(best, v)
+        if best >= level:
+            return i + 1
+    return len(trace) + 1
+
+
+def ms(x: np.ndarray) -> str:
+    x = np.asarray(x, dtype=float)
+    return f"{x.mean():6.1f} ± {x.std(ddof=1) / math.sqrt(len(x)):4.1f}"
+
+
+def report(results: list[dict[str, Any]]) -> None:
+    n = len(results)
+    none = np.array([r["none"]["final"] for r in results])
+    none_init = np.array([r["none"]["init_mean"] for r in results])
+    none_evals = np.array([evals_to_reach(r["none"]["trace"], r["none"]["final"]) for r in results])
+    print(f"{n} seeds; true score 100·p of the returned point (mean ± se); Δ = paired difference with none")
+    print(f"none: final {ms(none)}  init-design mean {ms(none_init)}  evals to reach its own final {ms(none_evals)}")
+    for fname in FAMILIES:
+        print(f"\n## {fname}")
+        print(f"{'condition':13s} {'final':>14s} {'Δ vs none':>14s} {'wins/losses':>11s} {'worst Δ':>8s} "
+              f"{'init mean':>14s} {'evals to none':>14s}")
+        for cond in CONDITIONS[1:]:
+            f = np.array([r[fname][cond]["final"] for r in results])
+            init = np.array([r[fname][cond]["init_mean"] for r in results])
+            ev = np.array([evals_to_reach(r[fname][cond]["trace"], r["none"]["final"]) for r in results])
+            d = f - none
+            print(f"{cond:13s} {ms(f):>14s} {ms(d):>14s} {int((d > 0.5).sum()):>5d}/{int((d < -0.5).sum()):<5d} "
+                  f"{d.min():8.1f} {ms(init):>14s} {ms(ev):>14s}")
+        if fname == "mixed":
+            for cond in TRANSFER:
+                wm = np.array([r[fname][cond]["weights"]["matched"] for r in results])
+                wu = np.array([r[fname][cond]["weights"]["unrelated"] for r in results])
+                print(f"  {cond}: mean infill weight matched {ms(wm)}, unrelated {ms(wu)}; "
+                      f"matched > unrelated in {int((wm > wu).sum())}/{n} seeds")
+    secs = sum(r["seconds"] for r in results)
+    print(f"\nCPU time: {secs:.0f} s over {n} seeds")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=30)
+    ap.add_argument("--seed-start", type=int, default=0)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--quick", action="store_true", help="4 seeds")
+    ap.add_argument("--json", type=Path, help="write every run's figures here")
+    ap.add_argument("--from-json", type=Path, nargs="*", help="only print the tables of these files")
+    a = ap.parse_args()
+    if a.from_json:
+        results = [r for p in a.from_json for r in json.loads(p.read_text())]
+    else:
+        seeds = list(range(a.seed_start, a.seed_start + (4 if a.quick else a.seeds)))
+        if a.jobs > 1:
+            with ProcessPoolExecutor(a.jobs) as ex:
+                results = list(ex.map(one_seed, seeds))
+        else:
+            results = [one_seed(s) for s in seeds]
+        if a.json:
+            a.json.write_text(json.dumps(results))
+    report(sorted(results, key=lambda r: r["seed"]))
+
+
+if __name__ == "__main__":
+    main()
