@@ -192,8 +192,10 @@ class TransferRun(BORun):
     Parameters
     ----------
     space, config, seed:
-        As :class:`coordinator.bo.BORun`; ``seed`` also seeds the source GPs' fits and the
-        ranking-loss draws (all from the run's one Generator).
+        As :class:`coordinator.bo.BORun`; ``seed`` also seeds (through a second Generator derived
+        from it) the source GPs' fits, the box points and the ranking-loss draws, so the run's
+        own Generator is consumed exactly as a BORun's: with every weight on the target the
+        proposals are a BORun's with the same seed points.
     sources:
         :class:`SourceRun` objects (any number of runs per source name). An empty list is plain
         BO with the target GP alone (and says so in :attr:`sources`).
@@ -225,6 +227,7 @@ class TransferRun(BORun):
         seeds = self._choose_seeds(space, min(transfer.n_seed, cfg.n_init))
         seeds += self._box_points(space, min(transfer.n_box_init, cfg.n_init - len(seeds)), cfg, src_rng)
         super().__init__(space, cfg, seed=seed, seed_points=seeds)
+        self._draw_rng = src_rng  # the ranking-loss draws: the run's own stream stays a BORun's
         self._trust: list[dict[str, Any]] = []
 
     # -- public views ------------------------------------------------------------------------
@@ -321,10 +324,10 @@ class TransferRun(BORun):
         losses = []
         for s in self._sources:
             mean, cov = _latent_joint(s.gp, U)
-            losses.append(_pair_losses(_draw(mean, cov, S, self._rng), y))
+            losses.append(_pair_losses(_draw(mean, cov, S, self._draw_rng), y))
         use_target = n >= self.transfer.min_target and not getattr(gp, "degenerate_", False)
         if use_target:
-            losses.append(_loo_losses(_loo_draws(gp, S, self._rng), (y - gp.y_mean_) / gp.y_sd_))
+            losses.append(_loo_losses(_loo_draws(gp, S, self._draw_rng), (y - gp.y_mean_) / gp.y_sd_))
         w = ranking_weights(np.array(losses), M if use_target else None, self.transfer.dilution)
         return w if use_target else np.concatenate([w, [0.0]])
 
