@@ -50,14 +50,15 @@ from coordinator.bo import BOConfig, BORun
 from coordinator.bo.eqi import log_ei, log_eqi, quantile_min
 from coordinator.bo.gp import GPPrior, MaternProductGP, matern32_product_corr
 from coordinator.bo.infill import maximise
-from coordinator.bo.run import _one_blas_thread
 from coordinator.bo.design import maximin_lhs
+from coordinator.bo.run import _decode_rng, _encode_rng, _one_blas_thread
 from coordinator.meta.bounds import reduce_bounds
-from shared.errors import ConfigError, InsufficientDataError, SearchSpaceError
+from shared.errors import BOError, ConfigError, InsufficientDataError, SearchSpaceError
 from shared.space import SearchSpace
 
 Bounds = Mapping[str, tuple[float, float]]
 TARGET = "target"  # the key of the target model in weight dicts
+TRANSFER_STATE_VERSION = 1
 
 __all__ = ["TARGET", "SourceRun", "SourceSummary", "TransferConfig", "TransferRun", "ranking_weights"]
 
@@ -214,21 +215,30 @@ class TransferRun(BORun):
         transfer = TransferConfig() if transfer is None else transfer
         if not isinstance(transfer, TransferConfig):
             raise ConfigError(f"transfer must be a TransferConfig, got {type(transfer).__name__}")
+        if isinstance(sources, SourceRun) or not isinstance(sources, Sequence):
+            raise ConfigError("sources must be a sequence of SourceRun")
         if not isinstance(space, SearchSpace):
             raise ConfigError(f"space must be a shared.space.SearchSpace, got {type(space).__name__}")
         cfg = BOConfig() if config is None else config
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ConfigError(f"seed must be a non-negative int, got {seed!r}")
-        self.transfer = transfer
-        # the source GPs and seeds come from a generator of their own (derived from the seed), so
-        # the run's own stream is the one a BORun with these seed points would use
-        src_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E57]))
-        self._sources, self._summaries = _build_sources(space, sources, cfg, transfer, src_rng)
-        seeds = self._choose_seeds(space, min(transfer.n_seed, cfg.n_init))
-        seeds += self._box_points(space, min(transfer.n_box_init, cfg.n_init - len(seeds)), cfg, src_rng)
-        super().__init__(space, cfg, seed=seed, seed_points=seeds)
-        self._draw_rng = src_rng  # the ranking-loss draws: the run's own stream stays a BORun's
+        self._set_up_transfer(space, sources, cfg, transfer, int(seed))
+        super().__init__(space, cfg, seed=seed, seed_points=self._seeds_made)
         self._trust: list[dict[str, Any]] = []
+
+    def _set_up_transfer(
+        self, space: SearchSpace, sources: Sequence[SourceRun], cfg: BOConfig, tc: TransferConfig, seed: int
+    ) -> None:
+        """Source GPs, seed points and box points, from a Generator of their own (derived from the
+        seed) so the run's own stream is the one a BORun with these seed points would use."""
+        self.transfer = tc
+        src_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x7E57]))
+        self._sources, self._summaries = _build_sources(space, sources, cfg, tc, src_rng)
+        self._source_inputs = [_source_doc(space, r) for r in sources]
+        seeds = self._choose_seeds(space, min(tc.n_seed, cfg.n_init))
+        seeds += self._box_points(space, min(tc.n_box_init, cfg.n_init - len(seeds)), cfg, src_rng)
+        self._seeds_made = seeds
+        self._draw_rng = src_rng  # the ranking-loss draws: the run's own stream stays a BORun's
 
     # -- public views ------------------------------------------------------------------------
     @property
@@ -430,11 +440,50 @@ class TransferRun(BORun):
         self._final_x = list(self._obs[self._final_iteration]["x"])
         self._next_iteration = self.config.n_search
 
+    # -- state ---------------------------------------------------------------------------------
     def to_state(self) -> dict[str, Any]:
-        raise NotImplementedError(
-            "TransferRun cannot be saved yet: rebuild it from its sources and replay the tells "
-            "(same seed, same tells -> the same run)"
-        )
+        """:meth:`BORun.to_state` plus ``"transfer"``: the transfer settings, the source runs as
+        given (NaN scores as null), the ranking draws' Generator and the trust record. JSON-able."""
+        state = super().to_state()
+        state["transfer"] = {
+            "version": TRANSFER_STATE_VERSION,
+            "config": self.transfer.model_dump(mode="json"),
+            "sources": [dict(r) for r in self._source_inputs],
+            "draw_rng": _encode_rng(self._draw_rng),
+            "trust": self.trust,
+        }
+        return state
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> TransferRun:
+        """Rebuild a run from :meth:`to_state`'s dict: the engine's part as :meth:`BORun.from_state`,
+        the source GPs refitted from the stored sources with the run's seed (so, bit for bit, the
+        same fits), the draws' Generator restored. A restored run proposes what the uninterrupted
+        one would; a state without ``"transfer"`` raises :class:`BOError`."""
+        doc = state.get("transfer") if isinstance(state, Mapping) else None
+        if not isinstance(doc, Mapping) or doc.get("version") != TRANSFER_STATE_VERSION:
+            raise BOError(
+                "not a TransferRun state (no 'transfer' part of version "
+                f"{TRANSFER_STATE_VERSION}); a plain BO state is restored with BORun.from_state")
+        run = super().from_state(state)
+        assert isinstance(run, TransferRun)
+        try:
+            tc = TransferConfig.model_validate(doc["config"])
+            inputs = [SourceRun(r["source"], r["points"],
+                                [np.nan if v is None else float(v) for v in r["scores"]],
+                                None if r["bounds"] is None else {k: (float(a), float(b)) for k, (a, b) in r["bounds"].items()})
+                      for r in doc["sources"]]
+            run._set_up_transfer(run.space, inputs, run.config, tc, run.seed)
+            n_seed = run._n_seed_points
+            if len(run._seeds_made) != n_seed or not np.allclose(
+                    np.array([[p[n] for n in run.space.names] for p in run._seeds_made]).reshape(-1, run.space.dim),
+                    np.array(run._design[:n_seed]).reshape(-1, run.space.dim), rtol=0, atol=1e-12):
+                raise ValueError("the stored sources do not give the stored seed points")
+            run._draw_rng = _decode_rng(doc["draw_rng"])
+            run._trust = [dict(t, weights=dict(t["weights"])) for t in doc["trust"]]
+        except (KeyError, TypeError, ValueError, ConfigError) as e:
+            raise BOError(f"corrupt TransferRun state ({type(e).__name__}: {e})") from e
+        return run
 
 
 # -- helpers ---------------------------------------------------------------------------------------
@@ -583,6 +632,17 @@ def _source_box(
     blo = np.clip(np.minimum(blo, mid - wdt / 2) - tc.box_margin * wdt, 0.0, 1.0)
     bhi = np.clip(np.maximum(bhi, mid + wdt / 2) + tc.box_margin * wdt, 0.0, 1.0)
     return blo, bhi, "top"
+
+
+def _source_doc(space: SearchSpace, r: SourceRun) -> dict[str, Any]:
+    """A validated source run as JSON (points in the space's order, NaN scores as null)."""
+    X = _points_array(space, r.points, r.source)
+    return {
+        "source": r.source,
+        "points": [[float(v) for v in x] for x in X],
+        "scores": [None if not math.isfinite(v) else float(v) for v in np.asarray(r.scores, dtype=float).reshape(-1)],
+        "bounds": None if r.bounds is None else {k: [float(a), float(b)] for k, (a, b) in r.bounds.items()},
+    }
 
 
 def _points_array(space: SearchSpace, points: Any, name: str) -> np.ndarray:

@@ -188,3 +188,38 @@ def test_bad_input_raises_clear_errors() -> None:
         TransferRun(SPACE, SourceRun("a", X, [1.0] * 6), FAST)  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="TransferConfig"):
         TransferRun(SPACE, [], FAST, transfer={"n_seed": 1})  # type: ignore[arg-type]
+
+
+def test_resumed_run_is_the_uninterrupted_run() -> None:
+    """to_state -> JSON -> from_state mid-infill (with a pending proposal) and mid-design."""
+    import json
+
+    from shared.errors import BOError
+
+    fam = sibling_family(4)
+    runs = fake_runs("m", fam.matched, 4) + fake_runs("u", fam.unrelated, 5)
+    whole = TransferRun(SPACE, runs, FAST, seed=3)
+    drive(whole, fam.target, 0)
+    for cut in (5, 11):
+        run = TransferRun(SPACE, runs, FAST, seed=3)
+        rng = np.random.default_rng([0, 99])
+        told = 0
+        while not run.done:
+            if told == cut:
+                (pending,) = run.ask()
+                run = TransferRun.from_state(json.loads(json.dumps(run.to_state())))
+                assert run.pending == [pending]
+                run.tell(pending.iteration, fam.target.score(SPACE.to_unit(np.array([pending.params[n] for n in SPACE.names])), rng))
+                told += 1
+                continue
+            for q in run.ask():
+                run.tell(q.iteration, fam.target.score(SPACE.to_unit(np.array([q.params[n] for n in SPACE.names])), rng))
+                told += 1
+        assert run.observations == whole.observations and run.trust == whole.trust
+        assert run.result == whole.result
+    with pytest.raises(BOError, match="not a TransferRun state"):
+        TransferRun.from_state(BORun(SPACE, FAST, seed=1).to_state())
+    bad = whole.to_state()
+    bad["transfer"]["sources"] = bad["transfer"]["sources"][:2]  # other sources: other seed points
+    with pytest.raises(BOError, match="corrupt TransferRun state"):
+        TransferRun.from_state(bad)
