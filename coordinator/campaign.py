@@ -13,7 +13,11 @@ A campaign optimises target objects under one or more conditions, ``runs`` times
 - ``extend``: the reduced bounds with bound extension (a side the best points pile against is
   widened, never past the default bounds, which are the simulator's hard limits);
 - ``consensus``: the hull of the reduced boxes of each of the source's runs reduced alone (a
-  parameter is cut only as far as every source run supports; beyond the paper).
+  parameter is cut only as far as every source run supports; beyond the paper);
+- ``transfer``: BO in the default bounds with a ranking-weighted ensemble of the ``meta.k`` most
+  similar known objects' runs and the target's own GP, each source trusted as far as the
+  target's own evaluations confirm it, seeds and a trust-gated box from the sources
+  (``coordinator.meta.transfer.TransferRun``; plain BO when no source is confirmed).
 
 The "most similar known object" is found by the similarity module among the objects that have
 completed runs in the memory, unless the campaign pins it (``source: {target: known}``). Known
@@ -52,6 +56,7 @@ class Condition(str, Enum):
     BOX = "box"
     EXTEND = "extend"
     CONSENSUS = "consensus"
+    TRANSFER = "transfer"
 
     @property
     def needs_source(self) -> bool:
@@ -69,13 +74,18 @@ class Condition(str, Enum):
         """The similar object's best parameters go into the initial design."""
         return self in (Condition.SEED, Condition.BOUNDS_SEED)
 
+    @property
+    def transfers(self) -> bool:
+        """The run is a :class:`coordinator.meta.transfer.TransferRun` over the similar objects' runs."""
+        return self is Condition.TRANSFER
+
 
 class MetaSettings(BaseModel):
     """Knobs of the meta-learning conditions (``meta:`` in a campaign file)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    k: int = Field(3, ge=1, le=100, description="box: how many most similar known objects the box spans")
+    k: int = Field(3, ge=1, le=100, description="box / transfer: how many most similar known objects it uses")
     box_margin: float = Field(0.0, ge=0, le=0.5, description="box: margin added on each side, x the default width")
     n_seed: int | None = Field(None, ge=1, le=1000, description="seed: seed points (default n_init // 2, at least 1)")
 

@@ -20,6 +20,10 @@ condition       search space                                            initial 
 ``consensus``   run-consensus bounds: each of the source's runs reduced maximin LHS
                 alone, the hull of their boxes (a parameter is cut only
                 as far as every run supports; beyond the paper)
+``transfer``    default bounds; a ranking-weighted ensemble of the k     sources' best points + LHS
+                nearest objects' runs and the target GP, a trust-gated  inside their boxes + LHS
+                box (:mod:`coordinator.meta.transfer`; the engine is
+                built by ``coordinator.service.setup``)
 =============== ======================================================= ==========================
 
 The meta-learner is anything with the methods of :class:`MetaLearner` (``coordinator.service``
@@ -101,6 +105,7 @@ class MetaSetup:
     bounds_choice: BoundsChoice | None = None
     seed_points: tuple[dict[str, float], ...] = ()
     seed_points_outside: tuple[dict[str, float], ...] = ()
+    transfer_sources: tuple[dict[str, Any], ...] = ()
 
     def space(self, base: SearchSpace = DEFAULT_SPACE) -> SearchSpace:
         return base if self.bounds is None else base.with_bounds(self.bounds)
@@ -111,7 +116,13 @@ class MetaSetup:
             return None
         how = "pinned" if self.pinned else (f"distance {self.distance:.3g}" if self.distance is not None else "")
         msg = f"similar object: {self.source}" + (f" ({how})" if how else "")
-        if len(self.similar) > 1:
+        if self.condition == "transfer":
+            used = [t["name"] for t in self.transfer_sources if t["used"]]
+            skipped = [f"{t['name']} skipped: {t['reason']}" for t in self.transfer_sources if not t["used"]]
+            msg += f"; transfer from {', '.join(used) if used else 'no source (plain BO)'}"
+            if skipped:
+                msg += f" ({'; '.join(skipped)})"
+        elif len(self.similar) > 1:
             msg += f"; box over {', '.join(n for n, _ in self.similar)}"
         if self.seed_points:
             msg += f"; {len(self.seed_points)} seed points"
@@ -138,6 +149,7 @@ class MetaSetup:
             "bounds_provenance": bc.provenance if bc else None,
             "seed_points": [dict(p) for p in self.seed_points],
             "seed_points_outside": [dict(p) for p in self.seed_points_outside],
+            "transfer_sources": [dict(t) for t in self.transfer_sources],
         }
 
 
@@ -196,7 +208,7 @@ def plan_setup(spec: Any, candidates: Sequence[str], meta: Any) -> MetaSetup:
         return MetaSetup(condition=cond.value)
     cands = sorted(set(candidates) - {spec.object_name})
     pinned = spec.source is not None
-    k = spec.meta.k if cond.value == "box" else 1
+    k = spec.meta.k if cond.value in ("box", "transfer") else 1
     if pinned:
         similar: list[tuple[str, float | None]] = [(spec.source, None)]
     else:

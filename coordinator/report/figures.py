@@ -38,6 +38,7 @@ CONDITION_LABELS = {
     "bounds+seed": "bounds+seed",
     "box": "box: bounding box of the k most similar",
     "extend": "extend: reduced bounds with extension",
+    "transfer": "transfer: trust-weighted ensemble of the similar objects' runs",
 }
 
 

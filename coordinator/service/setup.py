@@ -15,6 +15,7 @@ PointNet and compute shape features: seconds). The loop's side is two calls:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable
@@ -62,10 +63,25 @@ def default_bo_factory(spec: RunSpec, space: SearchSpace, seed_points: list[dict
 
 
 def default_bo_restore(state: dict[str, Any]) -> BOEngine:
-    """A :class:`coordinator.bo.BORun` from its snapshot (``BORun.to_state()``, the runs table)."""
+    """A :class:`coordinator.bo.BORun` from its snapshot (``BORun.to_state()``, the runs table);
+    a :class:`coordinator.meta.transfer.TransferRun` when the snapshot has its ``"transfer"`` part."""
     from coordinator.bo import BORun
 
+    if isinstance(state, dict) and "transfer" in state:
+        from coordinator.meta.transfer import TransferRun
+
+        return TransferRun.from_state(state)
     return BORun.from_state(state)
+
+
+def transfer_run(spec: RunSpec, space: SearchSpace, sources: list[Any]) -> Any:
+    """The ``transfer`` condition's engine: a :class:`coordinator.meta.transfer.TransferRun` over
+    ``sources`` (``SourceRun`` list) with the campaign's budget and BO settings."""
+    from coordinator.bo import BOConfig
+    from coordinator.meta.transfer import TransferRun
+
+    cfg = BOConfig(**{**spec.bo, **spec.budget.model_dump()})
+    return TransferRun(space, sources, cfg, seed=spec.bo_seed)
 
 
 @dataclass(frozen=True)
@@ -108,7 +124,17 @@ def set_up_run(spec: RunSpec, store: MemoryStore, meta: MetaLearner, bo_factory:
             other = getattr(meta, "exclude_runs", frozenset())
             candidates = sorted({r.object_name for r in store.run_results() if r.run_id not in other})
         setup = plan_setup(spec, candidates, meta)
-        bo = bo_factory(spec, setup.space(DEFAULT_SPACE), list(setup.seed_points) or None)
+        if spec.condition.transfers:
+            if not hasattr(meta, "source_runs"):
+                raise MetaLearningError(f"this meta-learner ({type(meta).__name__}) cannot give source runs (no source_runs)")
+            bo = transfer_run(spec, setup.space(DEFAULT_SPACE), meta.source_runs([n for n, _ in setup.similar]))
+            summaries = tuple(s.to_json() for s in bo.sources)
+            for t in summaries:
+                if not t["used"]:
+                    log.warning("run %s: transfer source %s skipped: %s", spec.run_id, t["name"], t["reason"])
+            setup = dataclasses.replace(setup, transfer_sources=summaries)
+        else:
+            bo = bo_factory(spec, setup.space(DEFAULT_SPACE), list(setup.seed_points) or None)
         return SetupResult(spec.run_id, bo, setup.source, setup.distance, setup.bounds, setup=setup)
     except Exception as e:  # noqa: BLE001 - a failed set-up aborts that run only
         if not isinstance(e, BofarmError):
@@ -281,6 +307,28 @@ class MemoryMetaLearner:
             return ""
         return (f" under this campaign's simulator settings ({n} of its runs used other settings and are "
                 "left out: give the campaign those runs' `sim:` settings, or run the known object again)")
+
+    def source_runs(self, sources: list[str]) -> list[Any]:
+        """Every finished run of ``sources`` (under this learner's settings scope) as
+        :class:`coordinator.meta.transfer.SourceRun`: its scored search iterations (finals and
+        failures excluded) and the bounds it searched in. A source with no finished run raises
+        :class:`MetaLearningError`."""
+        from coordinator.meta.transfer import SourceRun
+
+        out: list[Any] = []
+        for name in sources:
+            done = sorted(r.run_id for r in self._runs(name) if r.status == "done")
+            if not done:
+                raise MetaLearningError(f"known object {name!r} has no finished run to transfer from"
+                                        + self._excluded_note(name))
+            by_run: dict[str, list[Any]] = {}
+            for it in self.store.search_iterations(name, runs=done):
+                by_run.setdefault(it.run_id, []).append(it)
+            for run_id in sorted(by_run):
+                its = by_run[run_id]
+                out.append(SourceRun(name, [dict(it.params) for it in its], [float(it.score) for it in its],
+                                     dict(its[0].bounds)))
+        return out
 
     def seed_points(self, source: str, k: int) -> list[dict[str, float]]:
         """The best parameters of ``source``'s ``k`` best finished runs (by final mean)."""

@@ -80,7 +80,7 @@ def test_eval_seed_depends_on_campaign_run_iteration_only():
     "text, fragment",
     [
         ("name: x\nobjects: [a]\nbudget: {n_init: 1}\n", "budget.n_init: Input should be greater than or equal to 2 (got 1)"),
-        ("name: x\nobjects: [a]\nconditions: [none, magic]\n", "conditions[1]: Input should be 'none', 'bounds', 'seed', 'bounds+seed', 'box', 'extend' or 'consensus'"),
+        ("name: x\nobjects: [a]\nconditions: [none, magic]\n", "conditions[1]: Input should be 'none', 'bounds', 'seed', 'bounds+seed', 'box', 'extend', 'consensus' or 'transfer'"),
         ("name: x\nobjects: [a]\nbugdet: {}\n", "bugdet: Extra inputs are not permitted"),
         ("name: x\n", "objects: Field required"),
         ("name: x\nobjects: [a]\nsim: {attempts: 3}\nattempts: 4\n", "sim.attempts (3) conflicts with attempts (4)"),
