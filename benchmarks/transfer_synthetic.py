@@ -24,8 +24,9 @@ initial-design mean (observed scores of the 10 initial points) and the search ev
 needs until a point whose true score reaches ``none``'s final mean of that seed (30 + 1 if never).
 For ``mixed``: the matched source's mean weight over the infill proposals.
 
-Run: ``nice -n 10 python benchmarks/transfer_synthetic.py --seeds 30 --jobs 2 --json out.json``
-(``--quick``: 4 seeds). All random choices derive from the seed: a rerun prints the same figures.
+Run: ``nice -n 10 python benchmarks/transfer_synthetic.py --seeds 30 --jobs 2 --jsonl out.jsonl``
+(``--quick``: 4 seeds; ``--jsonl`` resumes: seeds already in the file are not run again;
+``--from-jsonl FILE...`` prints the tables of stored files). All random choices derive from the seed: a rerun prints the same figures.
 """
 
 from __future__ import annotations
@@ -102,10 +103,12 @@ def one_seed(seed: int) -> dict[str, Any]:
     for fname in FAMILIES:
         runs = src[fname]
         res: dict[str, Any] = {}
-        main = src["matched"] if fname == "mixed" else runs
-        res["bounds"] = drive(BORun(bounds_space(main, seed), CFG, seed=seed), fam.target, noise())
-        best = sorted(((s, p) for r in main for p, s in zip(r.points, r.scores)), key=lambda t: -t[0])[:3]
-        res["seed"] = drive(BORun(SPACE, CFG, seed=seed, seed_points=[p for _, p in best]), fam.target, noise())
+        if fname == "mixed":  # bounds and seed use the matched source alone: the matched family's runs
+            res["bounds"], res["seed"] = out["matched"]["bounds"], out["matched"]["seed"]
+        else:
+            res["bounds"] = drive(BORun(bounds_space(runs, seed), CFG, seed=seed), fam.target, noise())
+            best = sorted(((s, p) for r in runs for p, s in zip(r.points, r.scores)), key=lambda t: -t[0])[:3]
+            res["seed"] = drive(BORun(SPACE, CFG, seed=seed, seed_points=[p for _, p in best]), fam.target, noise())
         for cond, tc in TRANSFER.items():
             run = TransferRun(SPACE, runs, CFG, tc, seed=seed)
             res[cond] = drive(run, fam.target, noise())
@@ -165,20 +168,33 @@ def main() -> None:
     ap.add_argument("--seed-start", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--quick", action="store_true", help="4 seeds")
-    ap.add_argument("--json", type=Path, help="write every run's figures here")
-    ap.add_argument("--from-json", type=Path, nargs="*", help="only print the tables of these files")
+    ap.add_argument("--jsonl", type=Path, help="append each seed's figures here as it finishes; seeds "
+                    "already in the file are not run again (resume)")
+    ap.add_argument("--from-jsonl", type=Path, nargs="*", help="only print the tables of these files")
     a = ap.parse_args()
-    if a.from_json:
-        results = [r for p in a.from_json for r in json.loads(p.read_text())]
+    if a.from_jsonl:
+        results = [json.loads(line) for p in a.from_jsonl for line in p.read_text().splitlines() if line.strip()]
     else:
         seeds = list(range(a.seed_start, a.seed_start + (4 if a.quick else a.seeds)))
+        results = []
+        if a.jsonl and a.jsonl.exists():
+            results = [json.loads(line) for line in a.jsonl.read_text().splitlines() if line.strip()]
+            results = [r for r in results if r["seed"] in seeds]
+        todo = [s for s in seeds if s not in {r["seed"] for r in results}]
+
+        def keep(r: dict[str, Any]) -> None:
+            results.append(r)
+            if a.jsonl:
+                with a.jsonl.open("a") as f:
+                    f.write(json.dumps(r) + "\n")
+
         if a.jobs > 1:
             with ProcessPoolExecutor(a.jobs) as ex:
-                results = list(ex.map(one_seed, seeds))
+                for r in ex.map(one_seed, todo):
+                    keep(r)
         else:
-            results = [one_seed(s) for s in seeds]
-        if a.json:
-            a.json.write_text(json.dumps(results))
+            for s in todo:
+                keep(one_seed(s))
     report(sorted(results, key=lambda r: r["seed"]))
 
 
