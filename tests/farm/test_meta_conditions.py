@@ -60,7 +60,7 @@ def test_none_needs_nothing():
     assert s == MetaSetup(condition="none") and m.calls == [] and s.space() == DEFAULT_SPACE and s.message() is None
 
 
-@pytest.mark.parametrize("cond", ["bounds", "seed", "bounds+seed", "box", "extend"])
+@pytest.mark.parametrize("cond", ["bounds", "seed", "bounds+seed", "box", "extend", "transfer"])
 def test_meta_condition_without_source_fails_with_what_to_do(cond):
     with pytest.raises(MetaLearningError, match="pin one with `source"):
         plan_setup(spec(cond), ["x"], Meta())  # only the target itself has runs
@@ -104,6 +104,19 @@ def test_box_uses_the_k_nearest():
     assert [n for n, _ in s.similar] == ["a", "b"] and s.source == "a" and s.distance == 0.0
     assert ("box", ("a", "b"), 0.1) in m.calls and s.bounds_choice.method == "bbox"
     assert s.space().bounds() == UPPER_HALF
+
+
+def test_transfer_uses_the_k_nearest_in_the_default_bounds_without_seeds():
+    m = Meta()
+    s = plan_setup(spec("transfer", "meta: {k: 2}\n"), ["c", "a", "b"], m)
+    assert [n for n, _ in s.similar] == ["a", "b"] and s.bounds is None and s.seed_points == ()
+    assert not any(c[0] in ("bounds", "box", "seed") for c in m.calls)  # the TransferRun does the rest
+    assert Condition.TRANSFER.transfers and not Condition.TRANSFER.reduces_bounds
+    s = MetaSetup(condition="transfer", source="a", distance=0.0, similar=(("a", 0.0), ("b", 1.0)),
+                  transfer_sources=({"name": "a", "used": True, "reason": None},
+                                    {"name": "b", "used": False, "reason": "3 usable points"}))
+    assert s.message() == "similar object: a (distance 0); transfer from a (b skipped: 3 usable points)"
+    assert s.to_json()["transfer_sources"][1]["reason"] == "3 usable points"
 
 
 def test_minimal_meta_learner_supports_the_paper_conditions_only():
@@ -167,5 +180,5 @@ def test_campaign_meta_fields_are_validated():
         parse_campaign("name: t\nobjects: [x]\nmeta: {k: 0}\n")
     with pytest.raises(ConfigError, match=r"meta.boxk: Extra inputs are not permitted"):
         parse_campaign("name: t\nobjects: [x]\nmeta: {boxk: 2}\n")
-    with pytest.raises(ConfigError, match=r"conditions\[0\]: Input should be 'none', 'bounds', 'seed', 'bounds\+seed', 'box', 'extend' or 'consensus'"):
+    with pytest.raises(ConfigError, match=r"conditions\[0\]: Input should be 'none', 'bounds', 'seed', 'bounds\+seed', 'box', 'extend', 'consensus' or 'transfer'"):
         parse_campaign("name: t\nobjects: [x]\nconditions: [bound]\n")
