@@ -16,13 +16,19 @@ ensemble** of one GP per source plus the target's own GP (RGPE; Feurer, Letham &
 - the ensemble posterior ``μ = Σ wᵢ μᵢ``, ``s² = Σ wᵢ² sᵢ²`` (latent, each model in its own
   standardised units) plus the target's nugget feeds the engine's criterion (EQI by default,
   ``BOConfig.infill_criterion``), maximised by the engine's CMA-ES;
-- **source-informed initial design**: ``n_seed`` of the ``n_init`` initial points are the
-  sources' best points (best posterior mean of their own GP among their evaluated points,
-  distinct), shared among the sources in turn; the rest is the engine's maximin LHS;
-- **trust-gated box** (optional, ``TransferConfig.box``): while the most trusted source's weight
-  is ≥ ``box_trust`` *and* the target's best observed point lies inside that source's box of
-  good points, the criterion is maximised inside that box only;
-- the final point is the evaluated point with the best ensemble mean (``final_model``).
+- **source-informed initial design** (``TransferConfig.eager()``; off by default): ``n_seed`` of
+  the ``n_init`` initial points are the sources' best points (best posterior mean of their own
+  GP among their evaluated points, distinct), shared among the sources in turn, and
+  ``n_box_init`` a maximin LHS inside the sources' boxes; the rest is the engine's maximin LHS;
+- **trust-gated box** (eager; ``TransferConfig.box``): while a source's weight is ≥
+  ``box_trust`` *and* the target's best observed point lies inside that source's box of good
+  points, beating every target point outside it, the criterion is maximised inside that box only;
+- the final point is the engine's (best target-GP mean among the evaluated points;
+  ``final_model="ensemble"``: the ensemble's mean).
+
+The default is the ensemble alone: on synthetic siblings (docs/transfer.md) seeding the design
+gained most where the sources transfer and lost most where a source's optimum is only a
+secondary peak of the target's (the run locks there), while the ensemble alone never lost.
 
 As the target's data stop confirming the sources, their weights go to 0 and the run is plain BO:
 the target GP alone, the same criterion, the same optimiser. :attr:`TransferRun.trust` records
@@ -117,12 +123,14 @@ class TransferConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    n_seed: int = Field(3, ge=0, description="initial points taken from the sources' best points")
+    n_seed: int = Field(0, ge=0, description="initial points taken from the sources' best points "
+                        "(eager: 3; measured: a large gain where the sources transfer, a large loss "
+                        "where a source's optimum is a secondary one of the target's, docs/transfer.md)")
     n_samples: int = Field(256, ge=8, description="posterior draws per model for the ranking loss")
     dilution: bool = Field(True, description="RGPE's rule: drop a source whose median loss > target's 95th pct")
     min_target: int = Field(3, ge=2, description="target points before the target model gets a weight")
-    n_box_init: int = Field(3, ge=0, description="initial points drawn (maximin LHS) inside the sources' boxes")
-    box: bool = Field(True, description="trust-gated box: search inside the trusted source's box")
+    n_box_init: int = Field(0, ge=0, description="initial points drawn (maximin LHS) inside the sources' boxes (eager: 3)")
+    box: bool = Field(False, description="trust-gated box: search inside the trusted source's box (eager: on)")
     box_kind: Literal["dvdm", "top"] = Field(
         "dvdm", description="a source's box: 'dvdm' the paper's reduction of its pooled runs (falls "
         "back to 'top' when its runs used different bounds or are too few), 'top' the bounding box "
@@ -136,6 +144,14 @@ class TransferConfig(BaseModel):
     min_source_points: int = Field(5, ge=2, description="a source with fewer usable points is skipped")
     max_source_points: int = Field(200, ge=5, description="more points per source: the best half + a random rest")
     seed_min_distance: float = Field(0.1, ge=0.0, description="unit-cube distance between seed points")
+
+    @classmethod
+    def eager(cls, **overrides: Any) -> TransferConfig:
+        """The sources in the initial design and the search too: 3 seed points, 3 points inside
+        the sources' boxes, the trust-gated box. Faster where the sources transfer; where a
+        source's optimum is only a secondary peak of the target's it locks the run there
+        (measured in docs/transfer.md). The default (``TransferConfig()``) is the ensemble alone."""
+        return cls(**{"n_seed": 3, "n_box_init": 3, "box": True, **overrides})
 
 
 # -- ranking loss and weights (pure) ---------------------------------------------------------------

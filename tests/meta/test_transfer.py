@@ -95,7 +95,7 @@ def test_trust_goes_to_the_source_that_shares_the_landscape() -> None:
     for seed in range(4):
         fam = sibling_family(seed)
         runs = fake_runs("matched", fam.matched, seed) + fake_runs("unrelated", fam.unrelated, seed + 100)
-        run = TransferRun(SPACE, runs, FAST, TransferConfig(n_box_init=0, box=False), seed=seed)
+        run = TransferRun(SPACE, runs, FAST, TransferConfig(n_seed=3), seed=seed)
         drive(run, fam.target, seed)
         inf = [t["weights"] for t in run.trust if t["phase"] == "infill"]
         wm, wu = np.mean([w["matched"] for w in inf]), np.mean([w["unrelated"] for w in inf])
@@ -113,26 +113,41 @@ SEEDS = range(8)
 
 @pytest.fixture(scope="module")
 def paired() -> dict[str, np.ndarray]:
-    """True final scores per seed: plain BO and TransferRun (defaults) on matched / unrelated."""
-    out: dict[str, list[float]] = {"none": [], "matched": [], "unrelated": []}
+    """True final scores per seed: plain BO; TransferRun's default (the ensemble alone) on
+    matched / unrelated / decoy sources; the eager preset on matched sources."""
+    out: dict[str, list[float]] = {"none": [], "matched": [], "unrelated": [], "decoy": [], "eager_matched": []}
     for seed in SEEDS:
         fam = sibling_family(seed)
         out["none"].append(drive(BORun(SPACE, FAST, seed=seed), fam.target, seed))
-        for kind in ("matched", "unrelated"):
+        for kind in ("matched", "unrelated", "decoy"):
             run = TransferRun(SPACE, fake_runs(kind, fam.source(kind), seed), FAST, seed=seed)
             out[kind].append(drive(run, fam.target, seed))
+        run = TransferRun(SPACE, fake_runs("matched", fam.matched, seed), FAST, TransferConfig.eager(), seed=seed)
+        out["eager_matched"].append(drive(run, fam.target, seed))
     return {k: np.array(v) for k, v in out.items()}
 
 
+def _paired(paired: dict[str, np.ndarray], key: str) -> tuple[float, float]:
+    d = paired[key] - paired["none"]
+    return float(d.mean()), float(d.std(ddof=1) / np.sqrt(len(d)))
+
+
 def test_matched_sources_beat_plain_bo(paired: dict[str, np.ndarray]) -> None:
-    d = paired["matched"] - paired["none"]
-    se = d.std(ddof=1) / np.sqrt(len(d))
-    assert d.mean() > 20.0 and d.mean() > 3 * se, (paired["none"], paired["matched"])
+    """Measured at 8 seeds: default +18.8 ± 8.3, eager +23.9 ± 6.9 points (true score)."""
+    m, se = _paired(paired, "matched")
+    assert m > 10.0 and m > 2 * se, (paired["none"], paired["matched"])
+    m, se = _paired(paired, "eager_matched")
+    assert m > 20.0 and m > 3 * se, (paired["none"], paired["eager_matched"])
 
 
-def test_unrelated_sources_cost_at_most_a_small_margin(paired: dict[str, np.ndarray]) -> None:
-    d = paired["unrelated"] - paired["none"]
-    assert d.mean() > -5.0, (paired["none"], paired["unrelated"])
+def test_misleading_sources_cost_at_most_a_small_margin(paired: dict[str, np.ndarray]) -> None:
+    """Unrelated (other optimum, other parameters) and decoy (the source's optimum is the
+    target's secondary peak) sources: the default is within 3 points of plain BO or better
+    (measured at 8 seeds: −0.4 ± 0.4 and +5.1 ± 1.9). benchmarks/transfer_synthetic.py resolves
+    these with 30 seeds of real BO source runs (docs/transfer.md)."""
+    for kind in ("unrelated", "decoy"):
+        m, _ = _paired(paired, kind)
+        assert m > -3.0, (kind, paired["none"], paired[kind])
 
 
 # -- determinism, reporting, bad input --------------------------------------------------------------
@@ -141,7 +156,7 @@ def test_same_seed_same_run_other_seed_other_run() -> None:
     runs = fake_runs("m", fam.matched, 1)
     res = []
     for seed in (4, 4, 5):
-        run = TransferRun(SPACE, runs, FAST, seed=seed)
+        run = TransferRun(SPACE, runs, FAST, TransferConfig.eager(), seed=seed)
         drive(run, fam.target, 0)
         res.append((run.observations, run.trust, run.result.final_mean))
     assert res[0] == res[1]
@@ -158,7 +173,7 @@ def test_sources_report_seeds_box_and_skips() -> None:
     sc = np.linspace(0, 50, 12)
     sc[1] = np.nan  # a failed evaluation: dropped, counted
     odd = SourceRun("odd", pts, sc, bounds={n: (lo - 2.0, hi) for n, lo, hi in zip(SPACE.names, SPACE.lower, SPACE.upper)})
-    run = TransferRun(SPACE, good + [few, flat, odd], FAST, seed=0)
+    run = TransferRun(SPACE, good + [few, flat, odd], FAST, TransferConfig.eager(), seed=0)
     by = {s.name: s for s in run.sources}
     assert by["good"].used and by["good"].n_runs == 2 and by["good"].n_points == 60
     assert by["good"].box_kind in ("dvdm", "top") and by["good"].box is not None
@@ -198,10 +213,10 @@ def test_resumed_run_is_the_uninterrupted_run() -> None:
 
     fam = sibling_family(4)
     runs = fake_runs("m", fam.matched, 4) + fake_runs("u", fam.unrelated, 5)
-    whole = TransferRun(SPACE, runs, FAST, seed=3)
+    whole = TransferRun(SPACE, runs, FAST, TransferConfig.eager(), seed=3)
     drive(whole, fam.target, 0)
     for cut in (5, 11):
-        run = TransferRun(SPACE, runs, FAST, seed=3)
+        run = TransferRun(SPACE, runs, FAST, TransferConfig.eager(), seed=3)
         rng = np.random.default_rng([0, 99])
         told = 0
         while not run.done:
