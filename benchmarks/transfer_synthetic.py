@@ -13,15 +13,16 @@ Per seed: one target landscape (9-D, the default space, 3 relevant parameters, a
 Conditions, each a run of 10 + 20 + 5 evaluations on the target (scores: 100·Binomial(15, p)/15):
 ``none`` (plain BO, default bounds); ``bounds`` (the paper: BO inside the DvdM + Wilcoxon box of
 the source's pooled search iterations; for ``mixed`` the matched source's box); ``seed`` (Petit
-2018: the source's 3 best observed points seeded into the initial design); ``rgpe``
-(TransferRun with the ranking-weighted ensemble alone: no seeds, no box); ``rgpe_seed`` (the
-ensemble + 3 seed points); ``transfer`` (TransferRun's defaults: ensemble + 3 seed points + 3
-initial points inside the sources' boxes + the trust-gated box).
+2018: the source's 3 best observed points seeded into the initial design); ``transfer``
+(TransferRun's default: the ranking-weighted ensemble alone, no seeds, no box);
+``transfer_seed`` (the ensemble + 3 seed points); ``transfer_eager`` (``TransferConfig.eager()``:
+the ensemble + 3 seed points + 3 initial points inside the sources' boxes + the trust-gated box).
 
 Reported per family and condition, over the seeds: the mean ± se of the **true** score 100·p of
 the point each run returns, the paired difference with ``none`` (mean ± se, wins/losses), the
-initial-design mean (observed scores of the 10 initial points) and the search evaluations each
-needs until a point whose true score reaches ``none``'s final mean of that seed (30 + 1 if never).
+initial-design mean (observed scores of the 10 initial points), the search evaluations each
+needs until a point whose true score reaches ``none``'s final true score of that seed (31 if
+never), and how many runs end on the main peak (true score ≥ 60; the secondary peak is 45).
 For ``mixed``: the matched source's mean weight over the infill proposals.
 
 Run: ``nice -n 10 python benchmarks/transfer_synthetic.py --seeds 30 --jobs 2 --jsonl out.jsonl``
@@ -51,12 +52,22 @@ from coordinator.meta.transfer import SourceRun, TransferConfig, TransferRun  # 
 from shared.space import DEFAULT_SPACE as SPACE  # noqa: E402
 
 FAMILIES = ("matched", "decoy", "unrelated", "mixed")
-CONDITIONS = ("none", "bounds", "seed", "rgpe", "rgpe_seed", "transfer")
+CONDITIONS = ("none", "bounds", "seed", "transfer", "transfer_seed", "transfer_eager")
 TRANSFER = {
-    "rgpe": TransferConfig(n_seed=0, n_box_init=0, box=False),
-    "rgpe_seed": TransferConfig(n_box_init=0, box=False),
-    "transfer": TransferConfig(),
+    "transfer": TransferConfig(),  # the default: the RGPE ensemble alone
+    "transfer_seed": TransferConfig(n_seed=3),
+    "transfer_eager": TransferConfig.eager(),  # seeds + box points + trust-gated box
 }
+# names in files written before the default changed (same settings, same runs)
+_OLD_NAMES = {"rgpe": "transfer", "rgpe_seed": "transfer_seed", "transfer": "transfer_eager"}
+
+
+def _load(line: str) -> dict[str, Any]:
+    r = json.loads(line)
+    if any("rgpe" in r[f] for f in FAMILIES):
+        for f in FAMILIES:
+            r[f] = {_OLD_NAMES.get(k, k): v for k, v in r[f].items()}
+    return r
 CFG = BOConfig()
 
 
@@ -140,24 +151,25 @@ def report(results: list[dict[str, Any]]) -> None:
     none_init = np.array([r["none"]["init_mean"] for r in results])
     none_evals = np.array([evals_to_reach(r["none"]["trace"], r["none"]["final"]) for r in results])
     print(f"{n} seeds; true score 100·p of the returned point (mean ± se); Δ = paired difference with none")
-    print(f"none: final {ms(none)}  init-design mean {ms(none_init)}  evals to reach its own final {ms(none_evals)}")
+    print(f"none: final {ms(none)}  init-design mean {ms(none_init)}  evals to reach its own final "
+          f"{ms(none_evals)}  final ≥ 60 (the main peak) {int((none >= 60).sum())}/{n}")
     for fname in FAMILIES:
         print(f"\n## {fname}")
-        print(f"{'condition':13s} {'final':>14s} {'Δ vs none':>14s} {'wins/losses':>11s} {'worst Δ':>8s} "
-              f"{'init mean':>14s} {'evals to none':>14s}")
+        print(f"{'condition':15s} {'final':>14s} {'Δ vs none':>14s} {'wins/losses':>11s} {'worst Δ':>8s} "
+              f"{'init mean':>14s} {'evals to none':>14s} {'≥ 60':>6s}")
         for cond in CONDITIONS[1:]:
             f = np.array([r[fname][cond]["final"] for r in results])
             init = np.array([r[fname][cond]["init_mean"] for r in results])
             ev = np.array([evals_to_reach(r[fname][cond]["trace"], r["none"]["final"]) for r in results])
             d = f - none
-            print(f"{cond:13s} {ms(f):>14s} {ms(d):>14s} {int((d > 0.5).sum()):>5d}/{int((d < -0.5).sum()):<5d} "
-                  f"{d.min():8.1f} {ms(init):>14s} {ms(ev):>14s}")
+            print(f"{cond:15s} {ms(f):>14s} {ms(d):>14s} {int((d > 0.5).sum()):>5d}/{int((d < -0.5).sum()):<5d} "
+                  f"{d.min():8.1f} {ms(init):>14s} {ms(ev):>14s} {int((f >= 60).sum()):>3d}/{n}")
         if fname == "mixed":
             for cond in TRANSFER:
                 wm = np.array([r[fname][cond]["weights"]["matched"] for r in results])
                 wu = np.array([r[fname][cond]["weights"]["unrelated"] for r in results])
-                print(f"  {cond}: mean infill weight matched {ms(wm)}, unrelated {ms(wu)}; "
-                      f"matched > unrelated in {int((wm > wu).sum())}/{n} seeds")
+                print(f"  {cond}: mean infill weight matched {ms(wm)}, unrelated {ms(wu)}; matched > "
+                      f"unrelated in {int((wm > wu).sum())}/{n} seeds, both 0 in {int(((wm == 0) & (wu == 0)).sum())}")
     secs = sum(r["seconds"] for r in results)
     print(f"\nCPU time: {secs:.0f} s over {n} seeds")
 
@@ -173,12 +185,12 @@ def main() -> None:
     ap.add_argument("--from-jsonl", type=Path, nargs="*", help="only print the tables of these files")
     a = ap.parse_args()
     if a.from_jsonl:
-        results = [json.loads(line) for p in a.from_jsonl for line in p.read_text().splitlines() if line.strip()]
+        results = [_load(line) for p in a.from_jsonl for line in p.read_text().splitlines() if line.strip()]
     else:
         seeds = list(range(a.seed_start, a.seed_start + (4 if a.quick else a.seeds)))
         results = []
         if a.jsonl and a.jsonl.exists():
-            results = [json.loads(line) for line in a.jsonl.read_text().splitlines() if line.strip()]
+            results = [_load(line) for line in a.jsonl.read_text().splitlines() if line.strip()]
             results = [r for r in results if r["seed"] in seeds]
         todo = [s for s in seeds if s not in {r["seed"] for r in results}]
 
