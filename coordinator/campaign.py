@@ -88,6 +88,10 @@ class MetaSettings(BaseModel):
     k: int = Field(3, ge=1, le=100, description="box / transfer: how many most similar known objects it uses")
     box_margin: float = Field(0.0, ge=0, le=0.5, description="box: margin added on each side, x the default width")
     n_seed: int | None = Field(None, ge=1, le=1000, description="seed: seed points (default n_init // 2, at least 1)")
+    transfer: Literal["default", "eager"] = Field(
+        "default", description="transfer: 'default' (the trust-weighted ensemble alone) or 'eager' (also "
+        "the sources' best points and box points in the initial design and the trust-gated box; "
+        "docs/transfer.md measures both)")
 
 
 class Budget(BaseModel):

@@ -76,12 +76,16 @@ def default_bo_restore(state: dict[str, Any]) -> BOEngine:
 
 def transfer_run(spec: RunSpec, space: SearchSpace, sources: list[Any]) -> Any:
     """The ``transfer`` condition's engine: a :class:`coordinator.meta.transfer.TransferRun` over
-    ``sources`` (``SourceRun`` list) with the campaign's budget and BO settings."""
+    ``sources`` (``SourceRun`` list) with the campaign's budget and BO settings, and
+    ``TransferConfig.eager()`` when the campaign says ``meta: {transfer: eager}``."""
     from coordinator.bo import BOConfig
     from coordinator.meta.transfer import TransferRun
 
+    from coordinator.meta.transfer import TransferConfig
+
     cfg = BOConfig(**{**spec.bo, **spec.budget.model_dump()})
-    return TransferRun(space, sources, cfg, seed=spec.bo_seed)
+    tc = TransferConfig.eager() if spec.meta.transfer == "eager" else TransferConfig()
+    return TransferRun(space, sources, cfg, tc, seed=spec.bo_seed)
 
 
 @dataclass(frozen=True)

@@ -119,6 +119,22 @@ def test_transfer_uses_the_k_nearest_in_the_default_bounds_without_seeds():
     assert s.to_json()["transfer_sources"][1]["reason"] == "3 usable points"
 
 
+def test_transfer_engine_default_and_eager():
+    import numpy as np
+
+    from coordinator.meta.transfer import SourceRun, TransferConfig
+    from coordinator.service.setup import transfer_run
+
+    rng = np.random.default_rng(0)
+    src = [SourceRun("a", DEFAULT_SPACE.from_unit(rng.random((12, DEFAULT_SPACE.dim))), list(np.linspace(0, 60, 12)))]
+    run = transfer_run(spec("transfer"), DEFAULT_SPACE, src)
+    assert run.transfer == TransferConfig() and run.config.n_init == 6 and run.seed == spec("transfer").bo_seed
+    eager = transfer_run(spec("transfer", "meta: {transfer: eager}\n"), DEFAULT_SPACE, src)
+    assert eager.transfer == TransferConfig.eager() and len(eager.sources[0].seed_points) == 3
+    with pytest.raises(ConfigError, match="meta.transfer"):
+        spec("transfer", "meta: {transfer: greedy}\n")
+
+
 def test_minimal_meta_learner_supports_the_paper_conditions_only():
     class Minimal:
         def most_similar(self, target, candidates):
