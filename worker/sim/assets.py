@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.cell import check_fits_cell  # noqa: F401  (re-exported: the worker checks before simulating)
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)

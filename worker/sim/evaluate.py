@@ -12,10 +12,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from shared.cell import check_fits_cell
 from shared.errors import EvaluationError, SearchSpaceError, UnknownObjectError
 from shared.evaluation import AttemptOutcome, AttemptStatus, EvalOutcome, EvalRequest, EvalStatus, SimSettings
 from shared.objects import ObjectSpec
-from worker.sim.assets import check_fits_cell, prepare_assets
+from worker.sim.assets import prepare_assets
 from worker.sim.grasp import execute_grasp
 from worker.sim.pipeline import Detection, GraspParams, detect, detect_v3
 from worker.sim.world import BinWorld, PhysicsBlowUp, TimeLimitReached

@@ -213,6 +213,21 @@ def _peaks(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> tu
     return smoothed, kept
 
 
+def _window_axis(px_x: np.ndarray, px_y: np.ndarray, params: GraspParams) -> tuple[float, float, float] | None:
+    """Step 4 of both pipeline versions, from the grasp window's pixel centres (mm, world):
+    ``(cx, cy, yaw)`` — its centroid and the closing axis (across its principal axis, turned by
+    ``p1``, in [-pi/2, pi/2)); None for fewer than 4 pixels."""
+    if len(px_x) < 4:
+        return None
+    cx, cy = float(px_x.mean()), float(px_y.mean())
+    cov = np.cov(np.vstack([px_x - cx, px_y - cy]))
+    _, evecs = np.linalg.eigh(cov)
+    major = evecs[:, 1]
+    yaw = math.atan2(major[1], major[0]) + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
+    yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
+    return cx, cy, yaw
+
+
 def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
     """Find, check and rank grasp candidates in ``height_mm`` ((H, W) mm above the bin floor).
 
@@ -248,19 +263,11 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
         lab = labels[r - r0, c - c0]
         d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
         win = (labels == lab) & (d2 <= win_px * win_px)
-        px_x = xw[r0:r1, c0:c1][win]
-        px_y = yw[r0:r1, c0:c1][win]
-        pwx, pwy = geo.pixel_to_world(r, c)
-        if len(px_x) < 4:
-            rejected.append((pwx, pwy, "window too small"))
+        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
+        if axis is None:
+            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
             continue
-        cx, cy = float(px_x.mean()), float(px_y.mean())
-        cov = np.cov(np.vstack([px_x - cx, px_y - cy]))
-        evals, evecs = np.linalg.eigh(cov)
-        major = evecs[:, 1]
-        axis_yaw = math.atan2(major[1], major[0])
-        yaw = axis_yaw + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
-        yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
+        cx, cy, yaw = axis
         grasp = top - params.depth_mm
         tip = max(grasp - PAD_HALF_MM, 2.0)
         limit = tip + params.collision_tol_mm
@@ -342,18 +349,11 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
         seg = labels == labels[r - r0, c - c0]
         d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
         win = seg & (d2 <= win_px * win_px)
-        px_x = xw[r0:r1, c0:c1][win]
-        px_y = yw[r0:r1, c0:c1][win]
-        pwx, pwy = geo.pixel_to_world(r, c)
-        if len(px_x) < 4:
-            rejected.append((pwx, pwy, "window too small"))
+        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
+        if axis is None:
+            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
             continue
-        cx, cy = float(px_x.mean()), float(px_y.mean())
-        cov = np.cov(np.vstack([px_x - cx, px_y - cy]))
-        _, evecs = np.linalg.eigh(cov)
-        major = evecs[:, 1]
-        yaw = math.atan2(major[1], major[0]) + math.pi / 2.0 + math.radians(params.yaw_offset_deg)
-        yaw = (yaw + math.pi / 2.0) % math.pi - math.pi / 2.0  # a parallel jaw is symmetric
+        cx, cy, yaw = axis
         grasp = top - params.depth_mm
         tip = max(grasp - PAD_HALF_MM, 2.0)
         # move towards the segment's centroid (the object's centre of mass, as seen from above,
