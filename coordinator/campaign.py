@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from shared.errors import ConfigError, UnknownObjectError
 from shared.evaluation import SimSettings
+from shared.objects import NAME_PATTERN, NAME_RULE
 
 
 class Condition(str, Enum):
@@ -94,7 +95,7 @@ class Budget(BaseModel):
         return self.n_init + self.n_infill + self.n_final
 
 
-_NAME = re.compile(r"^[A-Za-z0-9_.\-]{1,64}$")
+_NAME = re.compile(NAME_PATTERN)
 
 
 class Campaign(BaseModel):
@@ -124,7 +125,7 @@ class Campaign(BaseModel):
     def _names(cls, v: list[str]) -> list[str]:
         for i, name in enumerate(v):
             if not _NAME.match(name):
-                raise ValueError(f"[{i}] {name!r} is not an object name (letters, digits, _ . -)")
+                raise ValueError(f"[{i}] {name[:80]!r} is not an object name ({NAME_RULE})")
         dup = sorted({n for n in v if v.count(n) > 1})
         if dup:
             raise ValueError(f"objects listed twice: {dup}")

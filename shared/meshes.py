@@ -29,7 +29,7 @@ import numpy as np
 import trimesh
 
 from shared.errors import MeshError
-from shared.objects import ObjectRole, ObjectSpec
+from shared.objects import NAME_RULE, ObjectRole, ObjectSpec, is_object_name
 
 #: Smallest and largest allowed largest extent of an object (metres): the gripper opens 16–100 mm.
 MIN_EXTENT_M = 0.005
@@ -190,6 +190,8 @@ def load_user_mesh(
     """
     p = Path(path)
     obj_name = name if name is not None else p.stem
+    if not is_object_name(obj_name):
+        raise MeshError(f"{str(obj_name)[:80]!r} is not an object name: use {NAME_RULE}")
     if not np.isfinite(scale) or scale <= 0:
         raise MeshError(f"scale must be a positive number, got {scale!r}")
     if not p.is_file():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import re
 import tempfile
 import threading
 from collections.abc import Callable
@@ -22,11 +23,15 @@ from typing import TYPE_CHECKING, Any
 
 from shared import keys
 from shared.errors import EvaluationError, ProtocolError, TransportError
+from shared.objects import MESH_FORMATS
 
 if TYPE_CHECKING:  # pragma: no cover
     import zenoh
 
 log = logging.getLogger(__name__)
+
+#: The only suffixes a cached asset may have: ``.`` + one of :data:`shared.objects.MESH_FORMATS`.
+_SUFFIX = re.compile(r"\.(?:" + "|".join(MESH_FORMATS) + r")")
 
 
 class AssetError(EvaluationError):
@@ -61,8 +66,17 @@ class AssetCache:
         self.fetches = 0  # number of fetches made (for tests and status)
 
     def path_for(self, sha256: str, suffix: str = "") -> Path:
+        """``root/ab/abcdef...suffix``; :class:`ProtocolError` for a bad hash or suffix, or a
+        path that would leave ``root`` (every part comes from a received job: issue 17)."""
         keys.check_sha256(sha256)
-        return self.root / sha256[:2] / (sha256 + suffix)
+        if suffix and not _SUFFIX.fullmatch(suffix):
+            raise ProtocolError(
+                f"mesh suffix {suffix[:40]!r} is not one of {', '.join('.' + f for f in MESH_FORMATS)}")
+        root = self.root.resolve()
+        path = (root / sha256[:2] / (sha256 + suffix)).resolve()
+        if not path.is_relative_to(root):  # defence in depth: cannot happen with the checks above
+            raise ProtocolError(f"asset path {path} would leave the cache {root}")
+        return path
 
     def get(self, sha256: str, suffix: str = "") -> Path:
         """Local path of the asset ``sha256`` (fetched and verified if not cached yet)."""

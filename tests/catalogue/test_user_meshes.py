@@ -105,7 +105,7 @@ def test_nan_vertices(tmp_path: Path) -> None:
 
 def test_bad_name_is_a_mesh_error(tmp_path: Path) -> None:
     p = _write(trimesh.creation.box(extents=(0.05, 0.04, 0.03)), tmp_path / "ok.obj")
-    with pytest.raises(MeshError, match="invalid object description"):
+    with pytest.raises(MeshError, match="is not an object name: use 1-64 letters"):
         load_user_mesh(p, name="has spaces!")
 
 
