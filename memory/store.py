@@ -19,9 +19,11 @@ process per file (a second process cannot open it, not even read-only, while the
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
+import re
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -47,6 +49,7 @@ from memory.records import (
 from memory.schema import CURRENT_VERSION, MIGRATIONS
 from shared.errors import (
     MemoryStoreError,
+    QueryTimeoutError,
     ReadOnlyQueryError,
     SchemaVersionError,
     UnknownObjectError,
@@ -69,8 +72,55 @@ QUERY_TABLE_FUNCTIONS = frozenset({
 })
 #: scalar functions with side effects (sequence advance, session RNG state)
 QUERY_FORBIDDEN_FUNCTIONS = frozenset({"nextval", "setseed"})
+#: a user query is stopped after this many seconds (coordinator: ``--query-timeout``)
+QUERY_TIMEOUT_S = 30.0
+#: the DuckDB memory limit and spill cap of a sandboxed (coordinator's) database
+QUERY_MEMORY_LIMIT = "2GB"
+QUERY_MAX_TEMP = "4GB"
+#: longest SQL text accepted
+MAX_QUERY_CHARS = 100_000
 #: schemas a read-only query may name besides the memory's own ``main``
 QUERY_SCHEMAS = frozenset({"", "main", "information_schema", "pg_catalog"})
+
+
+def _cte_names(node: dict[str, Any]) -> list[str]:
+    cm = node.get("cte_map")
+    if not isinstance(cm, dict):
+        return []
+    return [str(e["key"]).lower() for e in cm.get("map", []) if isinstance(e, dict) and "key" in e]
+
+
+def _walk_scoped(node: Any) -> Iterator[tuple[dict[str, Any], frozenset[str]]]:
+    """Every JSON object of a ``json_serialize_sql`` tree with the CTE names in scope there: a
+    node's ``cte_map`` names are visible in that node and below it (a CTE body sees the CTEs
+    defined before it and itself, for ``WITH RECURSIVE``), never in its parents or siblings."""
+    stack: list[tuple[Any, frozenset[str]]] = [(node, frozenset())]
+    while stack:
+        cur, scope = stack.pop()
+        if isinstance(cur, dict):
+            names = _cte_names(cur)
+            inner = scope | frozenset(names)
+            yield cur, inner
+            for k, v in cur.items():
+                if k == "cte_map" and isinstance(v, dict):
+                    seen = set(scope)
+                    for e in v.get("map", []):
+                        if isinstance(e, dict) and "key" in e:
+                            seen.add(str(e["key"]).lower())
+                            stack.append((e.get("value"), frozenset(seen)))
+                        else:
+                            stack.append((e, inner))
+                else:
+                    stack.append((v, inner))
+        elif isinstance(cur, list):
+            stack.extend((v, scope) for v in cur)
+
+
+def _size(text: str) -> str:
+    """A DuckDB size setting (``2GB``, ``500MiB``), checked so it can be put in a SET statement."""
+    if not isinstance(text, str) or not re.fullmatch(r"\d+(\.\d+)?\s*(B|KB|MB|GB|TB|KiB|MiB|GiB|TiB)", text.strip()):
+        raise MemoryStoreError(f"{text!r} is not a size such as 2GB or 512MiB")
+    return text.strip()
 
 
 def _walk(node: Any) -> Iterator[dict[str, Any]]:
@@ -125,6 +175,7 @@ class MemoryStore:
         self.read_only = read_only
         self._lock = threading.RLock()
         self._closed = False
+        self._sandboxed = False
 
     # ------------------------------------------------------------------ open / close
     @classmethod
@@ -743,15 +794,50 @@ class MemoryStore:
             created_at=r["created_at"])
 
     # ------------------------------------------------------------------ read-only access
-    def query(self, sql: str, limit: int = 1000) -> tuple[list[str], list[tuple[Any, ...]], bool]:
+    def sandbox(self, memory_limit: str = QUERY_MEMORY_LIMIT, max_temp: str = QUERY_MAX_TEMP) -> None:
+        """Lock this process's DuckDB database down for user SQL (the coordinator calls it once at
+        start): no file, URL or other-database access (``enable_external_access=false``), no
+        extension installed or loaded on demand, no Python-variable scans, a ``memory_limit``
+        and a cap on spilled temporary files, and the configuration **locked** so that no
+        statement can change it back. Every connection of the database is affected (DuckDB's
+        settings are per database): after it, :meth:`export` (``COPY ... TO``) fails, so the
+        coordinator never exports; ``farm memory export`` opens the file in its own process.
+        Idempotent."""
+        with self._lock:
+            self._check_open()
+            if self._sandboxed:
+                return
+            with self._translate("locking the memory's query configuration"):
+                for stmt in (
+                    "SET enable_external_access = false",
+                    "SET autoinstall_known_extensions = false",
+                    "SET autoload_known_extensions = false",
+                    "SET python_enable_replacements = false",
+                    f"SET memory_limit = '{_size(memory_limit)}'",
+                    f"SET max_temp_directory_size = '{_size(max_temp)}'",
+                    "SET lock_configuration = true",
+                ):
+                    self._conn.execute(stmt)
+            self._sandboxed = True
+
+    def query(
+        self, sql: str, limit: int = 1000, *, timeout_s: float | None = QUERY_TIMEOUT_S
+    ) -> tuple[list[str], list[tuple[Any, ...]], bool]:
         """Run one read-only statement; return ``(columns, rows, truncated)``.
 
         Only a single ``SELECT`` (including ``WITH ...``, ``VALUES``, ``FROM t``) is accepted,
-        decided by DuckDB's own parser; anything else raises :class:`ReadOnlyQueryError`. At most
-        ``limit`` rows come back (1 <= limit <= 1,000,000); ``truncated`` says more existed.
+        decided by DuckDB's own parser, reading only the memory's own tables and views (CTE
+        names count only inside their scope); anything else raises :class:`ReadOnlyQueryError`.
+        It runs on a connection of its own (a cursor: never the connection, nor the lock, that
+        records results) inside a ``READ ONLY`` transaction, and is interrupted after
+        ``timeout_s`` seconds (:class:`QueryTimeoutError`; ``None``: no limit). At most ``limit``
+        rows come back (1 <= limit <= 1,000,000); ``truncated`` says more existed. The file
+        system, network and configuration are closed by :meth:`sandbox` (the coordinator's).
         """
         if not isinstance(limit, int) or not 1 <= limit <= MAX_QUERY_ROWS:
             raise ReadOnlyQueryError(f"limit must be an integer in 1..{MAX_QUERY_ROWS}, got {limit!r}")
+        if not isinstance(sql, str) or len(sql) > MAX_QUERY_CHARS:
+            raise ReadOnlyQueryError(f"the query is longer than {MAX_QUERY_CHARS} characters; shorten it")
         try:
             stmts = duckdb.extract_statements(sql)
         except duckdb.Error as e:
@@ -762,34 +848,66 @@ class MemoryStore:
         if st.type != duckdb.StatementType.SELECT:
             raise ReadOnlyQueryError(
                 f"only read-only SELECT queries are allowed; this is a {st.type.name} statement")
-        with self._lock:
+        with self._lock:  # only to make the cursor; the query runs without the recording lock
             self._check_open()
-            self._check_sources(st.query)
+            with self._translate("opening a query connection"):
+                cur = self._conn.cursor()
+        timer = None
+        timed_out = threading.Event()
+        if timeout_s is not None:
+            def stop() -> None:
+                timed_out.set()
+                with contextlib.suppress(Exception):
+                    cur.interrupt()
+
+            timer = threading.Timer(timeout_s, stop)
+            timer.daemon = True
+            timer.start()
+        try:
             try:
-                rel = self._conn.sql(st.query)
+                cur.execute("BEGIN TRANSACTION READ ONLY")
+                self._check_sources(st.query, cur)
+                rel = cur.sql(st.query)
                 cols = list(rel.columns)
                 rows = rel.limit(limit + 1).fetchall()
             except duckdb.Error as e:
+                if timed_out.is_set() or isinstance(e, duckdb.InterruptException):
+                    raise QueryTimeoutError(
+                        f"the query ran longer than the time limit of {timeout_s:g} s and was stopped; "
+                        "narrow it (WHERE, LIMIT, fewer joins) or aggregate in smaller steps") from None
+                if isinstance(e, duckdb.OutOfMemoryException):
+                    raise ReadOnlyQueryError(
+                        f"the query needed more memory than the query memory limit; narrow it ({e})") from None
                 raise ReadOnlyQueryError(f"the query failed: {e}") from e
+        finally:
+            if timer is not None:
+                timer.cancel()
+            with contextlib.suppress(Exception):
+                cur.execute("ROLLBACK")
+            with contextlib.suppress(Exception):
+                cur.close()
         truncated = len(rows) > limit
         return cols, rows[:limit], truncated
 
-    def _check_sources(self, sql: str) -> None:
-        """Refuse a SELECT that reads anything but the memory's tables/views, CTEs, generators
-        and metadata: no ``read_csv``/``read_text``/``glob``, no ``FROM 'file.parquet'`` or URL
-        (DuckDB replacement scans), no other attached catalog. Decided on DuckDB's parse tree."""
+    def _check_sources(self, sql: str, conn: duckdb.DuckDBPyConnection | None = None) -> None:
+        """Refuse a SELECT that reads anything but the memory's tables/views, CTEs in scope,
+        generators and metadata: no ``read_csv``/``read_text``/``glob``, no ``FROM
+        'file.parquet'`` or URL (DuckDB replacement scans), no other attached catalog. Decided on
+        DuckDB's parse tree. A CTE name is a table only inside the query node that defines it
+        (and its subqueries): ``SELECT * FROM 'x.csv' WHERE EXISTS (WITH "x.csv" AS (...) ...)``
+        is refused (issue 17, finding 2). A second line behind :meth:`sandbox`."""
+        c = conn if conn is not None else self._conn
         try:
-            raw = self._conn.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0]
+            raw = c.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0]
             tree = json.loads(raw)
         except (duckdb.Error, ValueError) as e:
             raise ReadOnlyQueryError(f"the query could not be analysed: {e}") from e
         if tree.get("error"):
             raise ReadOnlyQueryError(f"the query could not be analysed: {tree.get('error_message', tree)}")
-        nodes = list(_walk(tree["statements"]))
-        ctes = {str(e["key"]).lower() for n in nodes if isinstance(n.get("cte_map"), dict)
-                for e in n["cte_map"].get("map", []) if isinstance(e, dict) and "key" in e}
-        known = {k.lower() for k in self.relations()} | ctes
-        for n in nodes:
+        rels = self._relations(c)
+        known = {k.lower() for k in rels}
+        catalog = str(c.execute("SELECT current_database()").fetchall()[0][0]).lower()
+        for n, scope in _walk_scoped(tree["statements"]):
             kind = n.get("type")
             if n.get("class") == "FUNCTION" and str(n.get("function_name", "")).lower() in QUERY_FORBIDDEN_FUNCTIONS:
                 raise ReadOnlyQueryError(f"{n['function_name']}() changes state; it is not allowed in a memory query")
@@ -802,15 +920,15 @@ class MemoryStore:
             elif kind == "BASE_TABLE":
                 name = str(n.get("table_name", ""))
                 schema = str(n.get("schema_name", "")).lower()
-                catalog = str(n.get("catalog_name", "")).lower()
-                if catalog not in ("", self._catalog) or schema not in QUERY_SCHEMAS:
+                cat = str(n.get("catalog_name", "")).lower()
+                if cat not in ("", catalog) or schema not in QUERY_SCHEMAS:
                     raise ReadOnlyQueryError(
-                        f"{catalog + '.' if catalog else ''}{schema}.{name} is outside the memory; "
+                        f"{cat + '.' if cat else ''}{schema}.{name} is outside the memory; "
                         "query its own tables and views")
-                if schema in ("", "main") and name.lower() not in known:
+                if schema in ("", "main") and name.lower() not in known and (schema or name.lower() not in scope):
                     raise ReadOnlyQueryError(
-                        f"no table or view {name!r} in the memory (files and URLs cannot be read by "
-                        f"a memory query); known: {sorted(self.relations())}")
+                        f"no table or view {name[:200]!r} in the memory (files and URLs cannot be read by "
+                        f"a memory query); known: {sorted(rels)}")
 
     @property
     def _catalog(self) -> str:
@@ -823,6 +941,13 @@ class MemoryStore:
             """SELECT table_name, table_type FROM information_schema.tables
                WHERE table_catalog = current_database() ORDER BY table_name""")
         return {r["table_name"]: ("view" if r["table_type"] == "VIEW" else "table") for r in rows}
+
+    @staticmethod
+    def _relations(c: duckdb.DuckDBPyConnection) -> dict[str, str]:
+        rows = c.execute(
+            """SELECT table_name, table_type FROM information_schema.tables
+               WHERE table_catalog = current_database() ORDER BY table_name""").fetchall()
+        return {r[0]: ("view" if r[1] == "VIEW" else "table") for r in rows}
 
     def export(self, relation: str, out: str | Path, fmt: Literal["parquet", "csv"] = "parquet",
                overwrite: bool = False) -> int:

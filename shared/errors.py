@@ -71,6 +71,10 @@ class ReadOnlyQueryError(MemoryStoreError):
     """A query that is not a single read-only statement."""
 
 
+class QueryTimeoutError(ReadOnlyQueryError):
+    """A read-only query that ran past its time limit and was interrupted."""
+
+
 # --- meta-learning -----------------------------------------------------------------------
 class MetaLearningError(BofarmError):
     """Bounds reduction or similarity could not be computed."""

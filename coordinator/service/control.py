@@ -158,7 +158,9 @@ class ControlHandler:
     def _answer_query(self, req: QueryRequest, reply: Callable[[Message], None]) -> None:
         """On the query thread: a read-only SQL query of the memory."""
         try:
-            cols, rows, truncated = self.target.store.query(req.sql, req.limit)
+            cfg = getattr(self.target, "config", None)
+            timeout = getattr(cfg, "query_timeout_s", 30.0)
+            cols, rows, truncated = self.target.store.query(req.sql, req.limit, timeout_s=timeout)
             reply(QueryReply(ok=True, columns=cols, rows=[[_jsonable(v) for v in r] for r in rows], truncated=truncated))
         except BofarmError as e:
             reply(QueryReply(ok=False, error=str(e)))

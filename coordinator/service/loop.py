@@ -134,6 +134,10 @@ class CoordinatorConfig:
     #: results told to the BO engines are written in one transaction per loop step (at most
     #: this many per transaction; ``1`` writes each one at once, as before)
     record_batch_max: int = 256
+    #: a user SQL query (``farm query``) is interrupted after this many seconds
+    query_timeout_s: float = 30.0
+    #: DuckDB memory limit of the coordinator's database (user queries included; issue 17)
+    query_memory_limit: str = "2GB"
 
 
 class Coordinator:

@@ -62,6 +62,8 @@ class CoordinatorService:
 
         try:
             self.store = MemoryStore.open(self.db)
+            # user SQL arrives over the network: no files, URLs, extensions; configuration locked
+            self.store.sandbox(memory_limit=self.coordinator_config.query_memory_limit)
             self.session = open_session(self.transport)
             from coordinator.hello import HelloServer
 

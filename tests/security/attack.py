@@ -33,3 +33,64 @@ def get_all(session: Any, key: str, payload: bytes, timeout: float = 15.0) -> li
         else:
             out.append((False, r.err.payload.to_bytes()))
     return out
+
+
+# --- a real `farm coordinator` process -------------------------------------------------------------
+import contextlib  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+
+def farm_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "bofarm", *args]
+
+
+@contextlib.contextmanager
+def coordinator_process(tmp: Path, *args: str, db: Path | None = None) -> Iterator[tuple[str, subprocess.Popen[bytes], Path]]:
+    """``farm coordinator --db tmp/farm.duckdb --listen tcp/127.0.0.1:PORT ARGS``; yields
+    ``(endpoint, process, log file)`` once it answers a list request."""
+    from coordinator.demo import stop_process, subprocess_env
+    from shared.errors import TransportError
+    from shared.protocol_control import ControlClient, ListRequest
+    from shared.transport import free_tcp_endpoint
+
+    ep = free_tcp_endpoint()
+    log_path = tmp / f"coordinator-{ep.rsplit(':', 1)[1]}.log"
+    with open(log_path, "ab") as log:
+        p = subprocess.Popen(  # noqa: S603
+            farm_cmd("coordinator", "--db", str(db or tmp / "farm.duckdb"), "--listen", ep, *args),
+            stdout=log, stderr=subprocess.STDOUT, env=subprocess_env(),
+        )
+    try:
+        end = time.monotonic() + 60
+        while True:
+            if p.poll() is not None:
+                raise AssertionError(f"coordinator exited {p.returncode}: {log_path.read_text()[-3000:]}")
+            try:
+                with ControlClient(ep, timeout_s=3, connect_timeout_s=0.5) as c:
+                    if c.request(ListRequest()).ok:
+                        break
+            except TransportError:
+                pass
+            if time.monotonic() > end:
+                raise AssertionError(f"coordinator did not answer: {log_path.read_text()[-3000:]}")
+            time.sleep(0.2)
+        yield ep, p, log_path
+    finally:
+        stop_process(p, grace_s=5)
+
+
+def control_get(session: Any, name: str, payload: bytes, timeout: float = 10.0) -> tuple[dict[str, Any] | None, float]:
+    """An attacker's raw control request: (decoded JSON reply or None, seconds it took)."""
+    from shared import keys
+
+    t0 = time.monotonic()
+    out = None
+    for r in session.get(keys.control(name), payload=payload, timeout=timeout):
+        if r.ok is not None:
+            out = json.loads(r.ok.payload.to_bytes())
+            break
+    return out, time.monotonic() - t0
