@@ -382,6 +382,63 @@ class SecurityConfig(_Model):
             raise ConfigError("access control lists no worker and no operator: nobody could use the farm")
 
 
+# --- exposure: closed by default (issue 17, finding 7) -----------------------------------------
+#: What a coordinator that listens off loopback without client authentication says on every start.
+INSECURE_WARNING = (
+    "INSECURE: the coordinator listens on {where} with no client authentication{tls}: anyone who "
+    "can reach that port can submit and cancel campaigns, read the whole memory with `farm query`, "
+    "forge results that are stored as real evaluations, and answer other workers' jobs. Use it only "
+    "on a network you fully trust; docs/security.md says how to close it (mTLS or user/password + "
+    "access control)."
+)
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """``tcp/127.0.0.1:7447``, ``tls/localhost:1``, ``tcp/[::1]:7447``, a unix socket: only this
+    machine can reach it. Anything else (``0.0.0.0``, ``[::]``, a LAN address or host name) is not."""
+    import ipaddress
+
+    proto, _, addr = endpoint.partition("/")
+    if proto.startswith("unixsock"):
+        return True
+    addr = addr.split("#", 1)[0]
+    host = addr.rsplit(":", 1)[0] if ":" in addr else addr
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def authenticates_clients(security: SecurityConfig | None) -> bool:
+    """The router admits only clients that prove who they are (mutual TLS or user/password)."""
+    if security is None:
+        return False
+    return bool((security.tls is not None and security.tls.mtls) or security.auth is not None)
+
+
+def check_exposure(listen: Sequence[str], security: SecurityConfig | None, insecure: bool) -> str | None:
+    """Closed by default: a coordinator listening on anything but loopback needs a security
+    config that authenticates clients (mTLS or user/password), or ``insecure=True``. Returns the
+    warning to print on every start (``None``: nothing exposed without authentication); raises
+    :class:`ConfigError` (with what to do) when it is refused."""
+    exposed = [ep for ep in listen if not is_loopback_endpoint(ep)]
+    if not exposed or authenticates_clients(security):
+        return None
+    where = ", ".join(exposed)
+    tls = " (TLS encrypts, but admits any client)" if security is not None and security.tls is not None else " and no TLS"
+    if not insecure:
+        raise ConfigError(
+            f"refusing to listen on {where} without client authentication{tls}: anyone on the network "
+            "could submit campaigns, read the memory and forge results. Give --security FILE with "
+            "mtls: true or auth (docs/security.md), listen on loopback only (the default, "
+            "tcp/127.0.0.1:7447), or pass --insecure to accept the risk on a network you fully trust"
+        )
+    return INSECURE_WARNING.format(where=where, tls=tls)
+
+
 # --------------------------------------------------------------------------------------------
 # access-control policy
 # --------------------------------------------------------------------------------------------

@@ -239,6 +239,16 @@ def register(app: typer.Typer) -> None:
         proposal_threads: Annotated[
             int, typer.Option("--proposal-threads", min=1, max=64, help="Threads computing BO proposals (GP + CMA-ES).")
         ] = 1,
+        query_timeout: Annotated[
+            float, typer.Option("--query-timeout", min=0.1, max=3600, help="Seconds a `farm query` may run before it is stopped.")
+        ] = 30.0,
+        insecure: Annotated[
+            bool,
+            typer.Option(
+                "--insecure",
+                help="Allow listening beyond loopback without client authentication (warns on every start).",
+            ),
+        ] = False,
         security: SecurityOpt = None,
     ) -> None:
         """Run the coordinator (Zenoh router, memory owner, BO runs, scheduling).
@@ -247,8 +257,12 @@ def register(app: typer.Typer) -> None:
         workers' slots, until Ctrl-C / SIGTERM. Restarted on the same --db it resumes every
         unfinished campaign where it stopped.
 
-        Example: farm coordinator --db farm.duckdb --listen tcp/0.0.0.0:7447
+        Closed by default: it listens on tcp/127.0.0.1:7447 only; to listen on the network give
+        --security with mTLS or user/password (docs/security.md), or --insecure (warned).
+
+        Example: farm coordinator --db farm.duckdb --listen tls/0.0.0.0:7447 --security coordinator.yaml
         """
+        import logging
         import signal
 
         from rich.console import Console
@@ -256,6 +270,8 @@ def register(app: typer.Typer) -> None:
         from coordinator.dispatch import DispatchConfig
         from coordinator.service import CoordinatorConfig, CoordinatorService
         from shared.transport import Mode, TransportConfig
+
+        from shared.security import check_exposure
 
         sec: dict[str, Any] = {}
         if security is not None:
@@ -265,12 +281,17 @@ def register(app: typer.Typer) -> None:
                 mode=Mode.CLIENT, connect=tuple(connect), listen=tuple(listen or ()), connect_timeout_s=None, **sec
             )
         else:
-            transport = TransportConfig.router(listen or ["tcp/0.0.0.0:7447"], **sec)
+            transport = TransportConfig.router(listen or [DEFAULT_CONNECT], **sec)
+        console = Console(stderr=True)
+        warning = check_exposure(transport.listen, sec.get("security"), insecure)
+        if warning:
+            logging.getLogger("bofarm.coordinator").warning("%s", warning)
+            console.print(f"[bold red]WARNING[/] {warning}", highlight=False, soft_wrap=True)
         svc = CoordinatorService(
             str(db),
             transport,
             dispatch_config=DispatchConfig(max_attempts=max_attempts),
-            coordinator_config=CoordinatorConfig(proposal_threads=proposal_threads),
+            coordinator_config=CoordinatorConfig(proposal_threads=proposal_threads, query_timeout_s=query_timeout),
         )
 
         def _stop(signum: int, frame: Any) -> None:
@@ -278,7 +299,6 @@ def register(app: typer.Typer) -> None:
 
         signal.signal(signal.SIGTERM, _stop)
         signal.signal(signal.SIGINT, _stop)
-        console = Console(stderr=True)
         svc.start(background=False)
         where = ", ".join(transport.listen or transport.connect)
         assert svc.coordinator is not None  # noqa: S101
