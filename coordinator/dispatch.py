@@ -181,6 +181,8 @@ class DispatchConfig:
     handback_backoff_s: float = 0.5
     suspect_backoff_s: float = 0.5
     finished_memory: int = 100_000
+    #: most slots of all workers together; a worker whose join would pass it is ignored (logged)
+    max_total_slots: int = 16_384
 
     def __post_init__(self) -> None:
         if self.max_attempts < 1:
@@ -536,6 +538,12 @@ class Dispatcher:
         if alive:
             if w is not None:
                 w.last_seen = time.time()
+                return
+            total = sum(len(x.slots) for x in self._workers.values())
+            if total + slots > self.config.max_total_slots:
+                log.warning(
+                    "ignoring worker %s with %d slots: the farm would have %d slots, more than "
+                    "max_total_slots = %d", worker_id, slots, total + slots, self.config.max_total_slots)
                 return
             w = _Worker(worker_id=worker_id, gen=next(self._gen), slots=[_Slot(i, keys.slot_job(worker_id, i)) for i in range(slots)])
             self._workers[worker_id] = w

@@ -76,10 +76,14 @@ def parse_slot_job(key: str) -> tuple[str, int]:
 LIVELINESS_WORKERS = f"{PREFIX}/liveliness/worker/**"
 
 
+#: Most slots one worker may advertise (its liveliness token is refused beyond: issue 17, finding 4).
+MAX_SLOTS = 1024
+
+
 def worker_liveliness(worker_id: str, slots: int) -> str:
     """Liveliness token key of a worker; it carries the worker id and its slot count."""
-    if not isinstance(slots, int) or slots < 1:
-        raise ProtocolError(f"slots {slots!r} must be a positive integer")
+    if not isinstance(slots, int) or isinstance(slots, bool) or not 1 <= slots <= MAX_SLOTS:
+        raise ProtocolError(f"slots {slots!r} must be an integer in 1..{MAX_SLOTS}")
     return f"{PREFIX}/liveliness/worker/{check_id(worker_id)}/slots/{slots}"
 
 
@@ -88,12 +92,11 @@ def parse_worker_liveliness(key: str) -> tuple[str, int]:
     parts = str(key).split("/")
     if len(parts) != 7 or "/".join(parts[:4]) != f"{PREFIX}/liveliness/worker" or parts[5] != "slots":
         raise ProtocolError(f"{key!r} is not a worker liveliness key")
-    try:
-        slots = int(parts[6])
-    except ValueError:
-        raise ProtocolError(f"{key!r}: slot count {parts[6]!r} is not an integer") from None
-    if slots < 1:
-        raise ProtocolError(f"{key!r}: slot count must be positive")
+    if not re.fullmatch(r"[0-9]{1,5}", parts[6]):
+        raise ProtocolError(f"{key[:200]!r}: slot count {parts[6][:20]!r} is not an integer in 1..{MAX_SLOTS}")
+    slots = int(parts[6])
+    if not 1 <= slots <= MAX_SLOTS:
+        raise ProtocolError(f"{key[:200]!r}: slot count {slots} is not in 1..{MAX_SLOTS}")
     return check_id(parts[4]), slots
 
 

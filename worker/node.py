@@ -93,8 +93,8 @@ class WorkerConfig:
     hello_wait_s: float = 0.5
 
     def __post_init__(self) -> None:
-        if not isinstance(self.slots, int) or not 1 <= self.slots <= 1024:
-            raise ConfigError(f"slots must be an integer in 1..1024, got {self.slots!r}")
+        if not isinstance(self.slots, int) or not 1 <= self.slots <= keys.MAX_SLOTS:
+            raise ConfigError(f"slots must be an integer in 1..{keys.MAX_SLOTS}, got {self.slots!r}")
         if not (math.isfinite(self.drain_s) and self.drain_s >= 0):
             raise ConfigError("drain_s must be >= 0 seconds")
         if self.worker_id is not None:
