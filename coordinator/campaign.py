@@ -97,6 +97,18 @@ class Budget(BaseModel):
 
 _NAME = re.compile(NAME_PATTERN)
 
+# --- limits (issue 17, findings 5 and 6; docs/campaigns.md "Limits") ------------------------------
+#: most runs one campaign may expand to
+MAX_RUNS = 10_000
+#: most evaluations one campaign may plan (runs x budget.total)
+MAX_EVALUATIONS = 1_000_000
+#: most objects in ``objects`` and in ``known``
+MAX_OBJECTS = 100
+#: largest campaign file (bytes), read before parsing; the same as a control request's limit
+MAX_CAMPAIGN_BYTES = 1 << 20
+#: every number in a campaign file is finite and at most this large in magnitude
+MAX_NUMBER = 1e10
+
 
 class Campaign(BaseModel):
     """A campaign file, validated. Field docs are the user documentation (docs/campaigns.md)."""
@@ -104,8 +116,9 @@ class Campaign(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     name: str = Field(pattern=r"^[A-Za-z0-9_.\- ]{1,80}$", description="a label for humans")
-    objects: list[str] = Field(min_length=1, description="target objects to optimise")
-    known: list[str] = Field(default_factory=list, description="known objects this campaign optimises itself")
+    objects: list[str] = Field(min_length=1, max_length=MAX_OBJECTS, description="target objects to optimise")
+    known: list[str] = Field(default_factory=list, max_length=MAX_OBJECTS,
+                             description="known objects this campaign optimises itself")
     runs: int = Field(1, ge=1, le=1000, description="runs per target object and condition")
     known_runs: int | None = Field(None, ge=1, le=1000, description="runs per known object (default: runs)")
     conditions: list[Condition] = Field(default_factory=lambda: [Condition.NONE], min_length=1)
@@ -159,7 +172,22 @@ class Campaign(BaseModel):
             )
         if self.sources_first and not self.known:
             raise ValueError("sources_first: true needs a `known` list of objects to optimise first")
+        n_runs = self.n_runs
+        if n_runs > MAX_RUNS:
+            raise ValueError(
+                f"the campaign expands to {n_runs} runs, more than the {MAX_RUNS} a campaign may have "
+                "(known x known_runs + objects x conditions x runs); split it into several campaigns")
+        n_evals = n_runs * self.budget.total
+        if n_evals > MAX_EVALUATIONS:
+            raise ValueError(
+                f"the campaign plans {n_evals} evaluations ({n_runs} runs x {self.budget.total}), more "
+                f"than the {MAX_EVALUATIONS} a campaign may plan; fewer runs or a smaller budget")
         return self
+
+    @property
+    def n_runs(self) -> int:
+        """How many runs :func:`expand_runs` makes of this campaign."""
+        return len(self.known) * (self.known_runs or self.runs) + len(self.objects) * len(self.conditions) * self.runs
 
     # -- derived --------------------------------------------------------------------------
     @property
@@ -277,12 +305,22 @@ def parse_campaign(
     given, every object name is checked against it. Raises :class:`ConfigError` whose message
     lists every offending field, e.g. ``objects[1]: unknown object 'foo' (known: a, b)``.
     """
+    if len(text) > MAX_CAMPAIGN_BYTES:
+        raise ConfigError(f"{where}: {len(text)} characters is larger than a campaign may be ({MAX_CAMPAIGN_BYTES})")
     try:
         data = tomllib.loads(text) if fmt == "toml" else yaml.safe_load(text)
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as e:
-        raise ConfigError(f"{where}: not valid {fmt.upper()}: {e}") from e
+        msg = str(e)
+        msg = msg if len(msg) <= 600 else msg[:600] + " ..."
+        raise ConfigError(f"{where}: not valid {fmt.upper()}: {msg}") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: nested too deeply to be a campaign") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{where}: expected a mapping of campaign fields at the top level, got {type(data).__name__}")
+    bad = _bad_numbers(data)
+    if bad:
+        raise ConfigError(f"{where}: invalid campaign:\n" + "\n".join(
+            f"  {loc}: {v!r} is not a finite number of magnitude at most {MAX_NUMBER:g}" for loc, v in bad[:10]))
     try:
         campaign = Campaign.model_validate(data)
     except ValidationError as e:
@@ -292,14 +330,64 @@ def parse_campaign(
     return campaign
 
 
+#: most values (mappings, lists, scalars) a campaign document may hold; a YAML alias counts each
+#: time it is used, so an alias bomb ("billion laughs") is refused before it is walked
+MAX_NODES = 100_000
+
+
+def _bad_numbers(doc: Any) -> list[tuple[str, Any]]:
+    """``(field path, value)`` of every number that is not finite or larger than
+    :data:`MAX_NUMBER`; :class:`ConfigError` past :data:`MAX_NODES` values."""
+    bad: list[tuple[str, Any]] = []
+    stack: list[tuple[Any, str]] = [(doc, "")]
+    n = 0
+    while stack:
+        node, loc = stack.pop()
+        n += 1
+        if n > MAX_NODES:
+            raise ConfigError(f"the campaign holds more than {MAX_NODES} values (YAML aliases count each use); "
+                              "it cannot be a real campaign")
+        if isinstance(node, bool):
+            continue
+        if isinstance(node, int | float):
+            try:
+                ok = abs(float(node)) <= MAX_NUMBER  # False for NaN and infinities
+            except OverflowError:  # an int too large for a float
+                ok = False
+            if not ok:
+                bad.append((loc or "<top level>", node if isinstance(node, float) else f"{str(node)[:20]}..."))
+        elif isinstance(node, dict):
+            stack.extend((v, f"{loc}.{k}" if loc else str(k)) for k, v in reversed(list(node.items())))
+        elif isinstance(node, list):
+            stack.extend((v, f"{loc}[{i}]") for i, v in reversed(list(enumerate(node))))
+    return bad
+
+
+def read_campaign_text(path: str | Path) -> str:
+    """The text of a campaign file, refused **before reading** when larger than
+    :data:`MAX_CAMPAIGN_BYTES` (``farm submit`` and ``--check``)."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        if size > MAX_CAMPAIGN_BYTES:
+            raise ConfigError(
+                f"{p}: {size} bytes is larger than a campaign file may be ({MAX_CAMPAIGN_BYTES} bytes)")
+        with p.open("rb") as f:
+            raw = f.read(MAX_CAMPAIGN_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"cannot read campaign file {p}: {e.strerror or e}") from e
+    if len(raw) > MAX_CAMPAIGN_BYTES:  # grew since the stat (or a pipe)
+        raise ConfigError(f"{p}: larger than a campaign file may be ({MAX_CAMPAIGN_BYTES} bytes)")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not UTF-8 text ({e.reason} at byte {e.start}); is it a campaign file?") from None
+
+
 def load_campaign(path: str | Path, *, known_objects: Collection[str] | None = None) -> Campaign:
     """Read a campaign file (``.yaml``/``.yml``/``.toml``); see :func:`parse_campaign`."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as e:
-        raise ConfigError(f"cannot read campaign file {p}: {e.strerror or e}") from e
-    return parse_campaign(text, format_of(p), known_objects=known_objects, where=str(p))
+    return parse_campaign(read_campaign_text(p), format_of(p), known_objects=known_objects, where=str(p))
 
 
 def format_of(path: str | Path) -> Literal["yaml", "toml"]:
@@ -377,6 +465,7 @@ def format_validation_error(e: ValidationError) -> str:
         got = err.get("input")
         extra = ""
         if err["type"] not in ("missing", "model_type") and not isinstance(got, dict | list):
-            extra = f" (got {got!r})"
+            r = repr(got)
+            extra = f" (got {r[:80]}{'...' if len(r) > 80 else ''})"
         lines.append(f"  {loc or '<top level>'}: {msg}{extra}")
     return "\n".join(lines)

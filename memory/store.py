@@ -380,11 +380,7 @@ class MemoryStore:
             created_at=r["created_at"], updated_at=r["updated_at"] or r["created_at"],
         )
 
-    def put_run(self, rec: RunRecord) -> None:
-        """Insert or replace a run (every field but ``run_id`` and ``created_at`` is updated)."""
-        with self._tx(f"storing run {rec.run_id!r}"):
-            self._conn.execute(
-                """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
+    _PUT_RUN = """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
                                      similar_object, similar_distance, setup, bo_state, created_at,
                                      updated_at, status_reason)
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
@@ -394,11 +390,60 @@ class MemoryStore:
                      similar_object = excluded.similar_object,
                      similar_distance = excluded.similar_distance, setup = excluded.setup,
                      bo_state = excluded.bo_state, updated_at = excluded.updated_at,
-                     status_reason = excluded.status_reason""",
-                [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
-                 _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
-                 _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at, rec.status_reason],
-            )
+                     status_reason = excluded.status_reason"""
+
+    @staticmethod
+    def _run_row(rec: RunRecord) -> list[Any]:
+        return [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
+                _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
+                _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at, rec.status_reason]
+
+    def put_run(self, rec: RunRecord) -> None:
+        """Insert or replace a run (every field but ``run_id`` and ``created_at`` is updated)."""
+        self.put_runs([rec])
+
+    def put_runs(self, recs: Sequence[RunRecord]) -> None:
+        """:meth:`put_run` of several runs in one transaction (the loop's runs started in one step)."""
+        if not recs:
+            return
+        what = f"storing run {recs[0].run_id!r}" if len(recs) == 1 else f"storing {len(recs)} runs"
+        with self._tx(what):
+            if len(recs) == 1:
+                self._conn.execute(self._PUT_RUN, self._run_row(recs[0]))
+            else:  # one statement (executemany of an upsert costs ~20 ms a row in DuckDB)
+                cols = [list(c) for c in zip(*[self._run_row(r) for r in recs])]
+                sql = self._PUT_RUN.replace(
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "SELECT " + ", ".join(["unnest(?)"] * len(cols)))
+                self._conn.execute(sql, cols)
+
+    def end_campaign(self, campaign_id: str, status: str, run_status: str, reason: str | None,
+                     new_runs: Sequence[RunRecord] = ()) -> int:
+        """End a campaign in **one** transaction (cancel: issue 17, finding 6): the campaign's
+        status, every one of its unfinished runs' status (``run_status``, ``reason``; their BO
+        snapshots are kept), and the rows of runs that never started (``new_runs``, inserted
+        with one statement). A crash leaves either all of it or none. Returns the runs updated."""
+        now = utcnow()
+        with self._tx(f"ending campaign {campaign_id!r}"):
+            n = self._conn.execute(
+                "UPDATE campaigns SET status = ?, updated_at = ? WHERE campaign_id = ? RETURNING 1",
+                [status, now, campaign_id]).fetchall()
+            if not n:
+                raise MemoryStoreError(f"unknown campaign {campaign_id!r}; store it with put_campaign first")
+            updated = self._conn.execute(
+                "UPDATE runs SET status = ?, status_reason = ?, updated_at = ? WHERE campaign_id = ? "
+                "AND status NOT IN ('done', 'aborted', 'cancelled') RETURNING 1",
+                [run_status, reason, now, campaign_id]).fetchall()
+            if new_runs:
+                cols = list(zip(*[(r.run_id, r.campaign_id, r.object_name, r.condition, r.seed, r.status,
+                                   r.status_reason, r.created_at, r.updated_at) for r in new_runs]))
+                self._conn.execute(
+                    """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status,
+                                         status_reason, created_at, updated_at)
+                       SELECT unnest(?), unnest(?), unnest(?), unnest(?), unnest(?), unnest(?),
+                              unnest(?), unnest(?), unnest(?)""",
+                    [list(c) for c in cols])
+        return len(updated) + len(new_runs)
 
     def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None,
                        reason: str | None = None) -> None:

@@ -28,6 +28,22 @@ LEGACY_VALUES: dict[str, object] = {
 }
 
 
+#: Longest failure reason kept (a worker's text is cut there, marked: issue 17, minor findings).
+MAX_REASON_CHARS = 2000
+
+
+def cap_text(v: object, n: int = MAX_REASON_CHARS) -> object:
+    """``v`` cut to ``n`` characters (with a note of how much was cut) when it is a longer string."""
+    if isinstance(v, str) and len(v) > n:
+        return v[:n] + f" ... [{len(v) - n} more characters cut]"
+    return v
+
+
+#: Longest ``SimSettings.time_limit_s``: a job's lease (limit + margin) must stay far inside the
+#: wire's 7-day ``Job.deadline_s`` bound, and a slot is never held longer (issue 17, finding 5).
+MAX_TIME_LIMIT_S = 3600.0
+
+
 class SimSettings(BaseModel):
     """Physics and protocol settings of one simulated evaluation.
 
@@ -51,7 +67,8 @@ class SimSettings(BaseModel):
         description="hull vertices of all convex pieces of an object together, shared equally among them "
         "(each piece keeps min(32, budget // pieces), at least 8; farthest-point selection); "
         "None = 32 per piece, the old behaviour")
-    time_limit_s: float = Field(120.0, gt=0, description="wall-clock limit of one evaluation")
+    time_limit_s: float = Field(
+        120.0, gt=0, le=MAX_TIME_LIMIT_S, description="wall-clock limit of one evaluation (at most 1 h)")
     resettle_max_s: float = Field(
         0.35, gt=0, le=5.0,
         description="longest settle after each attempt (s of simulated time; it stops earlier once every "
@@ -168,6 +185,11 @@ class EvalOutcome(BaseModel):
     wall_s: float = Field(0.0, ge=0)
     settings_fingerprint: str | None = None
     evaluator: str = "pybullet"
+
+    @field_validator("failure_reason", mode="before")
+    @classmethod
+    def _cap_reason(cls, v: object) -> object:
+        return cap_text(v)
 
     @field_validator("score")
     @classmethod

@@ -330,24 +330,22 @@ def register(app: typer.Typer) -> None:
         from coordinator.campaign import check_bo, expand_runs, format_of, load_campaign
         from shared.protocol_control import SubmitRequest
 
-        campaign = load_campaign(file)
+        campaign = load_campaign(file)  # reads at most MAX_CAMPAIGN_BYTES
         if check:
             from shared import catalogue
 
             check_bo(campaign, str(file))
-            load_campaign(file, known_objects=catalogue.names(include_foreign=True))
+            # the objects a fresh coordinator knows (built-in catalogue, as coordinator.service.objects)
+            load_campaign(file, known_objects=catalogue.names())
             n = len(expand_runs(campaign, "check"))
             typer.echo(
                 f"{file}: valid campaign {campaign.name!r}: {n} runs of {campaign.budget.total} evaluations "
                 "(objects checked against the built-in catalogue; the coordinator also knows its memory's objects)"
             )
             return
-        from shared.errors import ConfigError
-        from shared.protocol_control import MAX_CONTROL_BYTES
+        from coordinator.campaign import read_campaign_text
 
-        text = file.read_text()
-        if len(text) > MAX_CONTROL_BYTES:
-            raise ConfigError(f"{file}: {len(text)} bytes is larger than a campaign file may be ({MAX_CONTROL_BYTES} bytes)")
+        text = read_campaign_text(file)
         reply = _request(connect, SubmitRequest(text=text, format=format_of(file), filename=str(file)), timeout, security)
         if json_out:
             typer.echo(reply.model_dump_json())

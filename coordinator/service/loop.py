@@ -64,7 +64,7 @@ from coordinator.runmachine import (
 from coordinator.scheduler import Candidate, Scheduler
 from coordinator.service.control import ControlHandler, ControlItem
 from coordinator.service.objects import ObjectResolver, remember_objects
-from coordinator.service.recording import Recorder, RunHistory, epoch_of, naive_utc, run_history
+from coordinator.service.recording import Recorder, RunHistory, _run_record, epoch_of, naive_utc, run_history
 from coordinator.service.setup import (
     BOFactory,
     BORestore,
@@ -510,16 +510,35 @@ class Coordinator:
             if self.store.get_campaign(campaign_id) is not None:
                 raise UnknownObjectError(f"campaign {campaign_id!r} is already finished; nothing to cancel")
             raise UnknownObjectError(f"no campaign {campaign_id!r}; `farm list` shows the campaign ids")
-        n = 0
+        # one pass over the runs and one transaction (issue 17, finding 6: cancelling was
+        # O(runs^2) with a write per run, and a restart in between resumed part of it)
+        self.recorder.flush()  # the evaluations told so far are stored first
+        ended: list[RunMachine] = []
         for run_id in cs.runs:
             m = self.machines[run_id]
-            if not m.state.is_finished():
-                n += 1
-                self._execute(m, m.handle(Cancel()))
+            if m.state.is_finished():
+                continue
+            for cmd in m.handle(Cancel()):
+                if isinstance(cmd, Finished):
+                    ended.append(m)
+                else:
+                    self._execute(m, [cmd])
+        stored = {r.run_id for r in self.store.list_runs(campaign_id=campaign_id)}
+        new_rows = [_run_record(m, RunState.CANCELLED.value, status_reason="cancelled")
+                    for m in ended if m.run_id not in stored]
+        self.store.end_campaign(campaign_id, "cancelled", RunState.CANCELLED.value, "cancelled", new_rows)
         cs.state = "cancelled"
-        self.store.set_campaign_status(campaign_id, "cancelled")
         self.scheduler.forget(campaign_id)
-        return n
+        # the developmental memory of an object whose other runs are done (as _after_run_finished)
+        runs = self._runs(cs)
+        for obj in sorted({m.spec.object_name for m in ended}):
+            same = [r for r in runs if r.spec.object_name == obj]
+            if any(r.state is RunState.DONE for r in same):
+                settings = same[0].spec.settings
+                self._updates.append(self._setup_executor.submit(self._update_memory, obj, settings))
+        self._updates = [f for f in self._updates if not f.done()]
+        log.info("campaign %s cancelled: %d unfinished runs", campaign_id, len(ended))
+        return len(ended)
 
     def resume(self) -> int:
         """Reload every unfinished campaign from the memory and continue its runs where they

@@ -69,6 +69,7 @@ class Recorder:
         self.batch_max = batch_max
         self._note_error = note_error
         self._pending: list[tuple[Any, dict[str, Any] | None]] = []  # (EvaluationRecord, BO state)
+        self._pending_runs: list[Any] = []  # RunRecords of runs started since the last flush
 
     @property
     def pending(self) -> int:
@@ -103,6 +104,14 @@ class Recorder:
         each record is retried alone so that one bad record cannot take the others with it.
         Never raises (failures go to ``note_error``).
         """
+        runs, self._pending_runs = self._pending_runs, []
+        if runs:
+            # runs started in this step: one transaction, before any of their evaluations
+            try:
+                self.store.put_runs(runs)
+            except Exception as e:  # noqa: BLE001 - never out of the loop
+                log.exception("could not record %d started runs", len(runs))
+                self._note_error(f"could not record {len(runs)} started runs: {e}")
         batch, self._pending = self._pending, []
         if not batch:
             return
@@ -126,9 +135,11 @@ class Recorder:
         self._note_error(f"could not record evaluation {rec.run_id}/{rec.iteration}: {e}")
 
     def run_started(self, m: RunMachine, cmd: Started, setup: SetupResult | None) -> None:
-        """The run's row, ``running``, with what its set-up chose and the engine's first snapshot."""
-        self.flush()
-        self.store.put_run(
+        """The run's row, ``running``, with what its set-up chose and the engine's first snapshot,
+        queued: written by the next :meth:`flush` with the other runs started in the same loop
+        step, in one transaction, before any evaluation (a 10,000-run campaign starts in a few
+        transactions, not 10,000: issue 17, finding 6)."""
+        self._pending_runs.append(
             _run_record(
                 m,
                 "running",
