@@ -39,6 +39,10 @@ OBJ_DECIMALS = 6
 
 _ASCII = {"Ø": "D", "°": " deg", "×": "x", "–": "-", "³": "3", "µ": "u"}  # header comments stay ASCII
 
+#: Largest mesh file accepted (bytes) and most faces (issue 17: 1.3 M faces took 40 s and 1.8 GB).
+MAX_MESH_BYTES = 64 << 20
+MAX_FACES = 200_000
+
 _SUPPORTED = {".obj", ".stl", ".ply", ".off", ".glb", ".gltf"}
 
 
@@ -78,8 +82,14 @@ def parse_mesh_bytes(data: bytes, fmt: str = "obj") -> trimesh.Trimesh:
     """
     if not data:
         raise MeshError("the mesh file is empty (0 bytes); export the mesh again")
+    if len(data) > MAX_MESH_BYTES:
+        raise MeshError(f"the mesh is {len(data)} bytes, more than {MAX_MESH_BYTES} (simplify it, e.g. "
+                        f"to at most {MAX_FACES} faces)")
+    _check_stl(data, fmt)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=fmt, force="mesh", process=False)
+    except ImportError as e:  # trimesh reaches for an optional decoder on garbage
+        raise MeshError(f"the data is not a readable {fmt.upper()} mesh ({e.name or e}); check the file") from None
     except Exception as e:  # trimesh raises many types on malformed files
         raise MeshError(
             f"could not parse the {fmt.upper()} mesh ({type(e).__name__}: {e}); "
@@ -87,7 +97,32 @@ def parse_mesh_bytes(data: bytes, fmt: str = "obj") -> trimesh.Trimesh:
         ) from e
     if not isinstance(loaded, trimesh.Trimesh):
         raise MeshError(f"the {fmt.upper()} data holds no triangle mesh (got {type(loaded).__name__})")
+    if len(loaded.faces) > MAX_FACES:
+        raise MeshError(f"the mesh has {len(loaded.faces)} faces, more than {MAX_FACES}: simplify it "
+                        "(e.g. Blender's Decimate or MeshLab's Quadric Edge Collapse) and add it again")
     return loaded
+
+
+def _check_stl(data: bytes, fmt: str) -> None:
+    """An STL is binary (80-byte header, uint32 count, 50 bytes a face: the size must match) or
+    ASCII text starting with ``solid``; anything else is refused here with a clear message
+    (trimesh would guess an encoding and fail with an unrelated error)."""
+    if fmt.lower() != "stl":
+        return
+    if len(data) >= 84:
+        n = int.from_bytes(data[80:84], "little")
+        if len(data) == 84 + 50 * n:
+            return  # binary STL
+    head = data[:1024].lstrip()
+    if head[:5].lower() == b"solid":
+        try:
+            data.decode("ascii")
+            return
+        except UnicodeDecodeError:
+            pass
+    raise MeshError(
+        f"the STL data ({len(data)} bytes) is neither binary STL (its size does not match its face "
+        "count) nor ASCII STL (text starting with 'solid'); export the mesh again")
 
 
 @dataclass(frozen=True)
@@ -201,6 +236,10 @@ def load_user_mesh(
         raise MeshError(
             f"unsupported mesh format {suffix or '(no extension)'!r} for {p.name}; use one of {sorted(_SUPPORTED)}"
         )
+    size = p.stat().st_size
+    if size > MAX_MESH_BYTES:  # before reading it
+        raise MeshError(f"{p.name} is {size} bytes, more than a mesh may be ({MAX_MESH_BYTES}); simplify it "
+                        f"to at most {MAX_FACES} faces")
     try:
         data = p.read_bytes()
     except OSError as e:

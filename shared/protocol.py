@@ -26,14 +26,16 @@ import re
 from typing import Annotated, Any, ClassVar, Literal, TypeVar, Union
 
 import pydantic_core
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, field_validator, model_validator
 
 from shared.errors import ProtocolError
-from shared.evaluation import EvalOutcome, EvalRequest, EvalStatus
+from shared.evaluation import EvalOutcome, EvalRequest, EvalStatus, cap_text
 from shared.objects import ObjectSpec
 
 #: Bumped on any incompatible change of a message; a peer with another version is refused.
 PROTOCOL_VERSION = 1
+#: Largest job, result or rejection (bytes): refused before it is parsed (issue 17, minor findings).
+MAX_JOB_BYTES = 1 << 20
 
 _REGISTRY: dict[str, type[Message]] = {}
 
@@ -99,6 +101,7 @@ class Job(_JobIds):
     request: EvalRequest
     obj: ObjectSpec | None = None
     deadline_s: float = Field(gt=0, le=7 * 24 * 3600)
+    MAX_BYTES: ClassVar[int] = MAX_JOB_BYTES
 
     @property
     def time_limit_s(self) -> float:
@@ -123,6 +126,12 @@ class JobResult(_JobIds):
     disposition: Literal["done", "handed_back"] = "done"
     outcome: EvalOutcome | None = None
     reason: str | None = None
+    MAX_BYTES: ClassVar[int] = MAX_JOB_BYTES
+
+    @field_validator("reason", mode="before")
+    @classmethod
+    def _cap(cls, v: object) -> object:
+        return cap_text(v)
 
     @model_validator(mode="after")
     def _consistent(self) -> JobResult:
@@ -146,10 +155,16 @@ class JobRejected(Message):
     """The worker could not take the job at all (undecodable, wrong version, unknown slot)."""
 
     kind: Literal["job_rejected"] = "job_rejected"
-    worker_id: str
+    worker_id: str = Field(max_length=128)
     reason: str
-    job_id: str | None = None
+    job_id: str | None = Field(None, max_length=512)
     attempt_id: int | None = None
+    MAX_BYTES: ClassVar[int] = MAX_JOB_BYTES
+
+    @field_validator("reason", mode="before")
+    @classmethod
+    def _cap(cls, v: object) -> object:
+        return cap_text(v)
 
 
 @register
@@ -191,6 +206,10 @@ def decode(data: bytes | bytearray | memoryview | str, expect: type[Message] | N
     """
     if isinstance(data, str):
         data = data.encode()
+    limit = getattr(expect, "MAX_BYTES", None) if expect is not None else None
+    if limit is not None and len(data) > limit:  # before anything is parsed or copied
+        raise ProtocolError(
+            f"a {expect.KIND!r} message of {len(data)} bytes is larger than the {limit} bytes one may be")  # type: ignore[union-attr]
     raw = bytes(data)
     if expect is not None and _REGISTRY.get(expect.KIND) is expect and b"NaN" not in raw and b"Infinity" not in raw:
         # fast path (the dispatch hot path: ~10 us less per message): one pass JSON -> model;

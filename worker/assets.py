@@ -30,6 +30,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 log = logging.getLogger(__name__)
 
+#: Largest asset a worker stores (``shared.meshes.MAX_MESH_BYTES``; decompositions are smaller).
+MAX_ASSET_BYTES = 64 << 20
+
 #: The only suffixes a cached asset may have: ``.`` + one of :data:`shared.objects.MESH_FORMATS`.
 _SUFFIX = re.compile(r"\.(?:" + "|".join(MESH_FORMATS) + r")")
 
@@ -96,6 +99,8 @@ class AssetCache:
                 path.unlink(missing_ok=True)
             data = self.fetch(sha256)
             self.fetches += 1
+            if len(data) > MAX_ASSET_BYTES:
+                raise AssetError(f"asset {sha256} is {len(data)} bytes, more than {MAX_ASSET_BYTES}: refusing it")
             actual = sha256_bytes(data)
             if actual != sha256:
                 raise AssetError(
