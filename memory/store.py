@@ -116,6 +116,17 @@ def _walk_scoped(node: Any) -> Iterator[tuple[dict[str, Any], frozenset[str]]]:
             stack.extend((v, scope) for v in cur)
 
 
+def _wal(path: Path) -> Path:
+    return path.with_name(path.name + ".wal")
+
+
+def _remove_new(path: Path) -> None:
+    """Remove a memory file (and its WAL) that this process just created and could not finish."""
+    for p in (path, _wal(path)):
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
 def _size(text: str) -> str:
     """A DuckDB size setting (``2GB``, ``500MiB``), checked so it can be put in a SET statement."""
     if not isinstance(text, str) or not re.fullmatch(r"\d+(\.\d+)?\s*(B|KB|MB|GB|TB|KiB|MiB|GiB|TiB)", text.strip()):
@@ -192,6 +203,10 @@ class MemoryStore:
         - a file another process holds open for writing: :class:`MemoryStoreError`.
         """
         path = Path(path)
+        if path.is_file() and not read_only and path.stat().st_size == 0 and not _wal(path).exists():
+            # a 0-byte file holds nothing: what a start on a full disk left (issue 17, finding 9)
+            log.warning("%s is an empty (0-byte) file, left by a start that failed; creating the memory anew", path)
+            path.unlink()
         if path.exists():
             if not path.is_file():
                 raise MemoryStoreError(f"{path} is not a file; give the path of a memory file")
@@ -207,9 +222,15 @@ class MemoryStore:
                 f"memory file {path} does not exist (check the path; a read-only open never creates one)")
         elif not path.parent.is_dir():
             raise MemoryStoreError(f"directory {path.parent} does not exist; create it first")
+        created = not path.exists()
         try:
             conn = duckdb.connect(str(path), read_only=read_only)
         except duckdb.Error as e:
+            if created:  # a failed start leaves no file behind (it would block the next start)
+                _remove_new(path)
+            if "No space left" in str(e):
+                raise MemoryStoreError(f"cannot create memory file {path}: no space left on its disk; free some and "
+                                       f"start again (nothing was left behind) ({e})") from e
             msg = str(e)
             if "lock" in msg.lower():
                 raise MemoryStoreError(
@@ -221,7 +242,10 @@ class MemoryStore:
         try:
             store._prepare()
         except BaseException:
-            conn.close()
+            with contextlib.suppress(Exception):
+                conn.close()
+            if created:
+                _remove_new(path)
             raise
         return store
 

@@ -138,6 +138,10 @@ class StatusReply(_Msg):
     workers: list[WorkerInfo] = Field(default_factory=list)
     queued_jobs: int = 0
     error: str | None = None
+    #: why the coordinator cannot write its memory now (dispatch paused, writes retried); None: it can
+    memory_error: str | None = None
+    #: how this coordinator is exposed: "loopback", "authenticated" or "insecure" (anyone can forge results)
+    security: str | None = None
 
 
 @register

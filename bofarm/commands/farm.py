@@ -146,6 +146,13 @@ def render_status(reply: StatusReply) -> RenderableType:
     parts: list[Any] = [render_campaigns(reply.campaigns)]
     parts += [render_runs(c) for c in reply.campaigns if c.runs]
     parts.append(render_workers(reply.workers, reply.queued_jobs))
+    from rich.text import Text
+
+    if reply.memory_error:
+        parts.append(Text(f"MEMORY NOT WRITABLE: {reply.memory_error}", style="bold red"))
+    if reply.security == "insecure":
+        parts.append(Text("INSECURE: this coordinator admits unauthenticated clients beyond loopback: any client can "
+                          "submit, read the memory and forge results (docs/security.md)", style="bold red"))
     return Group(*parts)
 
 
@@ -287,11 +294,20 @@ def register(app: typer.Typer) -> None:
         if warning:
             logging.getLogger("bofarm.coordinator").warning("%s", warning)
             console.print(f"[bold red]WARNING[/] {warning}", highlight=False, soft_wrap=True)
+        from shared.security import authenticates_clients, is_loopback_endpoint
+
+        if warning:
+            exposure = "insecure"
+        elif authenticates_clients(sec.get("security")):
+            exposure = "authenticated"
+        else:
+            exposure = "loopback" if all(is_loopback_endpoint(e) for e in transport.listen) else "external router"
         svc = CoordinatorService(
             str(db),
             transport,
             dispatch_config=DispatchConfig(max_attempts=max_attempts),
-            coordinator_config=CoordinatorConfig(proposal_threads=proposal_threads, query_timeout_s=query_timeout),
+            coordinator_config=CoordinatorConfig(
+                proposal_threads=proposal_threads, query_timeout_s=query_timeout, exposure=exposure),
         )
 
         def _stop(signum: int, frame: Any) -> None:

@@ -145,11 +145,14 @@ class ControlHandler:
                     return StatusReply(ok=False, error=f"no campaign {req.campaign_id!r}; `farm list` shows the ids")
             campaigns = campaign_infos(t.store, t.campaigns, t.machines, req.campaign_id, with_runs=True)
             now = t.clock()
+            rec = getattr(t, "recorder", None)
             return StatusReply(
                 ok=True,
                 campaigns=campaigns,
                 workers=worker_infos(t.dispatcher.workers(), now),
                 queued_jobs=t.dispatcher.queued(),
+                memory_error=rec.error if rec is not None else None,
+                security=getattr(t, "exposure", None),
             )
         if isinstance(req, ListRequest):
             return ListReply(ok=True, campaigns=campaign_infos(t.store, t.campaigns, t.machines, None, with_runs=False))

@@ -76,7 +76,7 @@ from coordinator.service.setup import (
     set_up_run,
     update_object_memory,
 )
-from shared.errors import InvalidTransitionError, UnknownObjectError
+from shared.errors import InvalidTransitionError, MemoryStoreError, UnknownObjectError
 from shared.protocol import Message
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -138,6 +138,8 @@ class CoordinatorConfig:
     query_timeout_s: float = 30.0
     #: DuckDB memory limit of the coordinator's database (user queries included; issue 17)
     query_memory_limit: str = "2GB"
+    #: how the coordinator is reachable ("loopback", "authenticated", "insecure", ...), for status
+    exposure: str | None = None
 
 
 class Coordinator:
@@ -186,6 +188,7 @@ class Coordinator:
         self._pump_thread: threading.Thread | None = None
         self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
         self.recorder = Recorder(store, batch_max=config.record_batch_max, note_error=self.note_error)
+        self.exposure = config.exposure
         self.control = ControlHandler(self)
 
     # ------------------------------------------------------------------ lifecycle
@@ -402,7 +405,8 @@ class Coordinator:
         cs = self.campaigns.get(m.spec.campaign_id)
         if cs is not None and cs.state == "queued":
             cs.state = "running"
-            self.store.set_campaign_status(cs.campaign_id, "running")
+            cid = cs.campaign_id
+            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "running"))
 
     def _finished(self, m: RunMachine, cmd: Finished) -> None:
         self.recorder.run_finished(m, cmd)
@@ -427,7 +431,8 @@ class Coordinator:
                     self._execute(r, r.handle(SourcesDone()))
         if all(r.state.is_finished() for r in runs) and cs.state not in ("done", "cancelled"):
             cs.state = "done"
-            self.store.set_campaign_status(cs.campaign_id, "done")
+            cid = cs.campaign_id
+            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "done"))
             self.scheduler.forget(cs.campaign_id)
             log.info("campaign %s done", cs.campaign_id)
 
@@ -437,6 +442,8 @@ class Coordinator:
         return self.dispatcher.free_slots() - self.dispatcher.queued() - self._asking_points
 
     def _schedule(self) -> None:
+        if not self.recorder.healthy:
+            return  # the memory cannot be written: no new work until the queued writes are stored
         cap = self.capacity()
         if cap <= 0:
             return
@@ -455,6 +462,8 @@ class Coordinator:
         from memory.records import CampaignRecord
 
         where = filename or "campaign"
+        if not self.recorder.flush(force=True):
+            raise MemoryStoreError(f"not queued: {self.recorder.error}")
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
         check_bo(campaign, where)
         # run what is stored (every setting pinned), so a resumed campaign is the same campaign
@@ -512,21 +521,18 @@ class Coordinator:
             raise UnknownObjectError(f"no campaign {campaign_id!r}; `farm list` shows the campaign ids")
         # one pass over the runs and one transaction (issue 17, finding 6: cancelling was
         # O(runs^2) with a write per run, and a restart in between resumed part of it)
-        self.recorder.flush()  # the evaluations told so far are stored first
-        ended: list[RunMachine] = []
-        for run_id in cs.runs:
-            m = self.machines[run_id]
-            if m.state.is_finished():
-                continue
-            for cmd in m.handle(Cancel()):
-                if isinstance(cmd, Finished):
-                    ended.append(m)
-                else:
-                    self._execute(m, [cmd])
+        # the evaluations told so far are stored first; nothing changes unless the cancel is stored
+        if not self.recorder.flush(force=True):
+            raise MemoryStoreError(f"not cancelled: {self.recorder.error}; cancel again once the memory is writable")
+        ended = [self.machines[r] for r in cs.runs if not self.machines[r].state.is_finished()]
         stored = {r.run_id for r in self.store.list_runs(campaign_id=campaign_id)}
         new_rows = [_run_record(m, RunState.CANCELLED.value, status_reason="cancelled")
                     for m in ended if m.run_id not in stored]
         self.store.end_campaign(campaign_id, "cancelled", RunState.CANCELLED.value, "cancelled", new_rows)
+        for m in ended:
+            for cmd in m.handle(Cancel()):
+                if not isinstance(cmd, Finished):  # its Finished is what end_campaign stored
+                    self._execute(m, [cmd])
         cs.state = "cancelled"
         self.scheduler.forget(campaign_id)
         # the developmental memory of an object whose other runs are done (as _after_run_finished)

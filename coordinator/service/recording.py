@@ -6,8 +6,10 @@
 - :meth:`Recorder.record` takes a machine's ``Record`` command (an evaluation told to the engine,
   with the engine's snapshot after the tell) and queues it; :meth:`Recorder.flush` writes the
   queue in one transaction (``MemoryStore.record_evaluations``). The loop flushes at the end of
-  every step and before any other write (a control request); :meth:`run_started` and
-  :meth:`run_finished` flush first themselves, so the file never shows a run ahead of its rows.
+  every step and before any other write (a control request). Every write goes through one
+  ordered queue, so the file never shows a run ahead of its rows; a write that fails because of
+  the file (disk full, ...) stays queued and is retried with a backoff while the loop pauses
+  dispatch (:attr:`Recorder.error`, shown by ``farm status``).
 - :meth:`Recorder.run_started` / :meth:`Recorder.run_finished` write the run's row (with what its
   set-up chose, its status and final snapshot) and its result.
 
@@ -17,6 +19,8 @@
 from __future__ import annotations
 
 import logging
+import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -57,24 +61,66 @@ def _run_record(m: RunMachine, status: str, **columns: Any) -> Any:
     return RunRecord(**_run_keys(m), seed=m.spec.bo_seed, status=status, **columns)
 
 
+#: Retry delays after a failed write (seconds): doubled from the first up to the last.
+RETRY_FIRST_S = 0.5
+RETRY_MAX_S = 30.0
+
+
+def is_environmental(e: BaseException) -> bool:
+    """A write that failed because of where the memory lives (disk full, read-only or vanished
+    file system, permissions, I/O errors, a failed commit), not because of what was written: it
+    is kept and retried. Anything else (a value that cannot be stored) is a data error."""
+    import duckdb
+
+    cause = e.__cause__ if e.__cause__ is not None else e
+    if isinstance(cause, OSError | duckdb.IOException | duckdb.TransactionException | duckdb.FatalException
+                  | duckdb.OutOfMemoryException | duckdb.PermissionException):
+        return True
+    msg = str(e)
+    return any(k in msg for k in ("No space left", "Could not write", "Read-only file system", "Permission denied",
+                                  "Disk quota", "IO Error", "Failed to commit"))
+
+
 class Recorder:
     """The loop's writes of runs and evaluations (see the module docstring).
 
     ``batch_max``: at most this many evaluations per transaction (``1`` writes each at once);
-    ``note_error(msg)``: how a write that failed is reported (the loop's error list).
+    ``note_error(msg)``: how a write that failed is reported (the loop's error list);
+    ``clock``: monotonic seconds (the retry backoff).
+
+    Every write goes through one ordered queue (issue 17, finding 8): when a write fails because
+    of the file (:func:`is_environmental`: disk full, read-only, ...) it stays at the head of the
+    queue with everything after it, :attr:`error` says what and what to do, the loop stops
+    dispatching (:attr:`healthy` is False), and the queue is retried with a backoff (0.5 s
+    doubling to 30 s) until it drains; then dispatch resumes by itself. Nothing is dropped and
+    nothing is written out of order, so the file never shows a run's result or status ahead of
+    its evaluation rows. A write refused for its data is reported and skipped, as before.
     """
 
-    def __init__(self, store: MemoryStore, *, batch_max: int, note_error: Callable[[str], None]) -> None:
+    def __init__(self, store: MemoryStore, *, batch_max: int, note_error: Callable[[str], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.store = store
         self.batch_max = batch_max
         self._note_error = note_error
+        self._clock = clock
         self._pending: list[tuple[Any, dict[str, Any] | None]] = []  # (EvaluationRecord, BO state)
         self._pending_runs: list[Any] = []  # RunRecords of runs started since the last flush
+        self._ops: deque[tuple[str, Callable[[], None]]] = deque()  # writes in order, not yet done
+        #: why the memory cannot be written now (None: it can); shown by `farm status`
+        self.error: str | None = None
+        self._retry_at = 0.0
+        self._backoff = 0.0
+        self.failed_writes = 0  # attempts that failed for the environment (tests, status)
+
+    @property
+    def healthy(self) -> bool:
+        """Every write so far reached the file (dispatch may go on)."""
+        return self.error is None and not self._ops
 
     @property
     def pending(self) -> int:
-        """Evaluations told but not yet written."""
-        return len(self._pending)
+        """Writes (evaluations, runs, statuses) queued but not yet in the file."""
+        return len(self._pending) + len(self._pending_runs) + len(self._ops)
 
     def record(self, m: RunMachine, cmd: Record) -> None:
         """Queue one evaluation of ``m`` with the engine's snapshot after its tell."""
@@ -95,39 +141,90 @@ class Recorder:
         if len(self._pending) >= self.batch_max:
             self.flush()
 
-    def flush(self) -> None:
-        """Write the evaluations queued since the last flush, with their BO snapshots, in one
-        transaction (:meth:`MemoryStore.record_evaluations`).
+    def enqueue(self, what: str, op: Callable[[], None]) -> bool:
+        """Write ``op`` after everything queued before it; True when the queue drained."""
+        self._stage()
+        self._ops.append((what, op))
+        return self._drain()
+
+    def flush(self, *, force: bool = False) -> bool:
+        """Write the runs and evaluations queued since the last flush (runs first, one
+        transaction each: :meth:`MemoryStore.put_runs`, :meth:`MemoryStore.record_evaluations`)
+        and any write still waiting. Returns True when everything is in the file. While writes
+        fail it retries only when the backoff allows (``force``: now).
 
         A result told but not yet written when the process dies is evaluated again after a
-        resume (same seed, same score), exactly as one that had not arrived. If the batch fails,
-        each record is retried alone so that one bad record cannot take the others with it.
-        Never raises (failures go to ``note_error``).
+        resume (same seed, same score), exactly as one that had not arrived. If a batch fails for
+        its data, each record is retried alone so that one bad record cannot take the others with
+        it. Never raises (failures go to ``note_error`` and :attr:`error`).
         """
+        self._stage()
+        return self._drain(force=force)
+
+    def _stage(self) -> None:
         runs, self._pending_runs = self._pending_runs, []
         if runs:
-            # runs started in this step: one transaction, before any of their evaluations
-            try:
-                self.store.put_runs(runs)
-            except Exception as e:  # noqa: BLE001 - never out of the loop
-                log.exception("could not record %d started runs", len(runs))
-                self._note_error(f"could not record {len(runs)} started runs: {e}")
+            self._ops.append((f"{len(runs)} started run(s)", lambda: self.store.put_runs(runs)))
         batch, self._pending = self._pending, []
-        if not batch:
-            return
+        if batch:
+            self._ops.append((f"{len(batch)} evaluation(s)", lambda: self._write_batch(batch)))
+
+    def _drain(self, *, force: bool = False) -> bool:
+        if self.error is not None and not force and self._clock() < self._retry_at:
+            return False
+        while self._ops:
+            what, op = self._ops[0]
+            try:
+                op()
+            except Exception as e:  # noqa: BLE001 - never out of the loop
+                if is_environmental(e):
+                    self._blocked(what, e)
+                    return False
+                log.exception("could not record %s", what)
+                self._note_error(f"could not record {what}: {e}")
+            self._ops.popleft()
+        if self.error is not None:
+            log.warning("the memory %s is writable again: every queued write is stored; dispatch resumes",
+                        self.store.path)
+            self.error = None
+            self._backoff = 0.0
+        return True
+
+    def _blocked(self, what: str, e: Exception) -> None:
+        self.failed_writes += 1
+        self._backoff = RETRY_FIRST_S if self._backoff == 0 else min(RETRY_MAX_S, 2 * self._backoff)
+        self._retry_at = self._clock() + self._backoff
+        first = self.error is None
+        self.error = (
+            f"cannot write the memory {self.store.path} ({e}); {len(self._ops)} write(s) wait, none is lost: "
+            "dispatch is paused and the writes are retried (every "
+            f"{self._backoff:g} s, up to {RETRY_MAX_S:g} s); free disk space / make the file writable and "
+            "the campaigns resume by themselves"
+        )
+        if first:
+            log.error("%s", self.error)
+            self._note_error(self.error)
+        else:
+            log.warning("writing %s to the memory still fails (%s); next try in %g s", what, e, self._backoff)
+
+    def _write_batch(self, batch: list[tuple[Any, dict[str, Any] | None]]) -> None:
         try:
             self.store.record_evaluations(batch)
             return
-        except Exception as e:  # noqa: BLE001 - never out of the loop; retried one by one below
+        except Exception as e:  # noqa: BLE001 - retried one by one below
+            if is_environmental(e):
+                raise
             if len(batch) > 1:
                 log.warning("writing %d evaluations in one transaction failed (%s); writing them one by one", len(batch), e)
             else:
                 self._failed(batch[0][0], e)
                 return
-        for rec, state in batch:
+        for rec, state in batch:  # idempotent: a record already stored is not written again
             try:
                 self.store.record_evaluation(rec, state)
             except Exception as e:  # noqa: BLE001 - the loop carries on; the others are written
+                if is_environmental(e):
+                    raise
                 self._failed(rec, e)
 
     def _failed(self, rec: Any, e: Exception) -> None:
@@ -152,24 +249,23 @@ class Recorder:
         )
 
     def run_finished(self, m: RunMachine, cmd: Finished) -> None:
-        """The run's result (when done) and final status with the engine's last snapshot; a run
-        that finished before it ever started (set-up failed, cancelled while waiting) gets its
-        row here."""
+        """The run's result (when done) and final status with the engine's last snapshot, queued
+        after the run's rows (so the file never shows a result ahead of them); a run that
+        finished before it ever started (set-up failed, cancelled while waiting) gets its row
+        here."""
         from memory.records import RunResultRecord
 
-        self.flush()  # a run's rows are stored before it is marked finished
         status = cmd.state.value
         if cmd.state is RunState.DONE and cmd.result is not None:
             r = cmd.result
-            self.store.put_run_result(
-                RunResultRecord(
-                    **_run_keys(m),
-                    best_params=dict(r.best_params),
-                    final_scores=[float(x) for x in r.final_scores],
-                    final_mean=float(r.final_mean),
-                    n_search=m.spec.budget.n_init + m.spec.budget.n_infill,
-                )
+            result = RunResultRecord(
+                **_run_keys(m),
+                best_params=dict(r.best_params),
+                final_scores=[float(x) for x in r.final_scores],
+                final_mean=float(r.final_mean),
+                n_search=m.spec.budget.n_init + m.spec.budget.n_infill,
             )
+            self.enqueue(f"the result of run {m.run_id}", lambda: self.store.put_run_result(result))
         snapshot = None
         if m.bo is not None:
             try:
@@ -177,10 +273,15 @@ class Recorder:
             except Exception:  # noqa: BLE001 - an engine that failed may not snapshot
                 snapshot = None
         reason = cmd.reason if cmd.state is not RunState.DONE else None
-        if self.store.get_run(m.run_id) is not None:
-            self.store.set_run_status(m.run_id, status, snapshot, reason=reason)
-        else:
-            self.store.put_run(_run_record(m, status, status_reason=reason))
+        row = _run_record(m, status, status_reason=reason)
+
+        def write_status() -> None:
+            if self.store.get_run(m.run_id) is not None:
+                self.store.set_run_status(m.run_id, status, snapshot, reason=reason)
+            else:
+                self.store.put_run(row)
+
+        self.enqueue(f"the status of run {m.run_id}", write_status)
 
 
 @dataclass(frozen=True)
