@@ -285,6 +285,7 @@ class Dispatcher:
         )
         self._thread: threading.Thread | None = None
         self._liveliness_sub: Any = None
+        self.paused = False  # see pause()
         self._closed = False
 
     # --- public API (any thread) ---------------------------------------------------------------
@@ -750,7 +751,17 @@ class Dispatcher:
             return w, s
         return None
 
+    def pause(self, paused: bool) -> None:
+        """Hold (True) or release (False) the queued jobs: while held no job is sent to a slot
+        (jobs already running finish). The service holds them while its memory cannot be written."""
+        if paused != self.paused:
+            self.paused = paused
+            log.warning("dispatch %s", "paused: queued jobs are held" if paused else "resumed")
+            self._wake.set()
+
     def _pump(self) -> None:
+        if self.paused:
+            return
         while self._n_queued > 0 and self._free:
             ws = self._pop_slot()
             if ws is None:

@@ -203,15 +203,16 @@ class MemoryStore:
         - a file another process holds open for writing: :class:`MemoryStoreError`.
         """
         path = Path(path)
-        if path.is_file() and not read_only and path.stat().st_size == 0 and not _wal(path).exists():
-            # a 0-byte file holds nothing: what a start on a full disk left (issue 17, finding 9)
-            log.warning("%s is an empty (0-byte) file, left by a start that failed; creating the memory anew", path)
-            path.unlink()
         if path.exists():
             if not path.is_file():
                 raise MemoryStoreError(f"{path} is not a file; give the path of a memory file")
             with path.open("rb") as f:
                 head = f.read(12)
+            if not head:
+                raise MemoryStoreError(
+                    f"{path} exists but is not a DuckDB database: it is empty (0 bytes), as an older "
+                    "bofarm left it after a start that failed (e.g. on a full disk); it was left "
+                    "untouched: delete it if it is that, or pass another path")
             if len(head) < 12 or head[8:12] != _DUCKDB_MAGIC:
                 raise MemoryStoreError(
                     f"{path} exists but is not a DuckDB database (foreign or corrupt file); "

@@ -442,7 +442,11 @@ class Coordinator:
         return self.dispatcher.free_slots() - self.dispatcher.queued() - self._asking_points
 
     def _schedule(self) -> None:
-        if not self.recorder.healthy:
+        healthy = self.recorder.healthy
+        pause = getattr(self.dispatcher, "pause", None)
+        if pause is not None:
+            pause(not healthy)  # queued jobs are held too, not only new asks
+        if not healthy:
             return  # the memory cannot be written: no new work until the queued writes are stored
         cap = self.capacity()
         if cap <= 0:

@@ -72,11 +72,6 @@ def test_a_failed_start_leaves_no_file(tmpfs: Path) -> None:
     filler.unlink()
     with MemoryStore.open(db) as store:  # the next start works
         assert store.list_campaigns() == []
-    # and a 0-byte file (left by an older version) is recreated, not refused
-    db.unlink()
-    db.write_bytes(b"")
-    with MemoryStore.open(db) as store:
-        assert store.schema_version > 0
 
 
 def test_full_disk_mid_campaign_pauses_retries_and_resumes(tmpfs: Path, tmp_path: Path) -> None:
@@ -107,6 +102,7 @@ def test_full_disk_mid_campaign_pauses_retries_and_resumes(tmpfs: Path, tmp_path
                 told = st.campaigns[0].evaluations
                 time.sleep(4)
                 st = status()
+                # (the 2 jobs running when it happened may still finish)
                 assert st.campaigns[0].state != "done" and st.campaigns[0].evaluations <= told + 2, st.campaigns[0]
                 assert coord.poll() is None
                 filler.unlink()
