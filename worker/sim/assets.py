@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared.cell import check_fits_cell  # noqa: F401  (re-exported: the worker checks before simulating)
 from shared.errors import MeshError
 
 #: bump when the decomposition or the cache layout changes (old entries are then ignored)
@@ -306,3 +307,4 @@ def _read_cache(base: Path, sha: str) -> ObjectAssets | None:
         return None
     ext = meta["extents_m"]
     return ObjectAssets(sha, base / "visual.obj", hulls, (ext[0], ext[1], ext[2]), meta["volume_m3"])
+

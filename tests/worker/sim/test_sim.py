@@ -65,8 +65,10 @@ def test_same_inputs_give_a_bit_identical_score(box: tuple[ObjectSpec, Path]) ->
 
 def test_parameters_change_the_outcome(box: tuple[ObjectSpec, Path]) -> None:
     spec, path = box
-    # a 16 mm opening cannot pass around a 45 mm block: every finger lands on it
-    narrow = evaluate(_req(spec, {**GOOD, "p3": 16.0}), spec, path)
+    # simulator version 2: a 16 mm opening cannot pass around a 45 mm block, every finger lands
+    # on it (version 3 opens wider than the block whatever p3 says: tests/worker/sim/test_pipeline.py)
+    narrow = evaluate(_req(spec, {**GOOD, "p3": 16.0}, settings=SimSettings(sim_version=2, attempts=3, n_instances=4)),
+                      spec, path)
     assert narrow.score == 0.0
     assert all(a.status in (AttemptStatus.NO_CANDIDATE, AttemptStatus.MISSED) for a in narrow.attempts)
 
@@ -113,6 +115,29 @@ def test_bad_meshes_are_refused(box: tuple[ObjectSpec, Path], tmp_path: Path) ->
     flat.write_text("v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0.05 0.05 0\nf 1 2 3\nf 2 4 3\n")
     with pytest.raises(MeshError):
         evaluate(_req(spec, DEFAULT_POINT), spec, flat)
+
+
+@pytest.mark.parametrize(
+    ("extents", "match"),
+    [
+        ((0.12, 0.10, 0.095), "too large for the gripper.*at most 88 mm"),  # no side fits between the fingers
+        ((0.30, 0.04, 0.04), "larger than the bin.*at most 250 mm"),
+        ((0.012, 0.008, 0.006), "too small for the gripper.*at least 15 mm"),
+    ],
+)
+def test_meshes_the_cell_cannot_handle_are_refused_before_any_simulation(
+    box: tuple[ObjectSpec, Path], tmp_path: Path, extents: tuple, match: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import worker.sim.world as world
+
+    spec, _ = box
+    path = tmp_path / "odd.obj"
+    trimesh.creation.box(list(extents)).export(path)
+    built = []
+    monkeypatch.setattr(world.BinWorld, "create", classmethod(lambda *a, **k: built.append(1)))
+    with pytest.raises(MeshError, match=match):
+        evaluate(_req(spec, DEFAULT_POINT), spec, path)
+    assert not built  # refused before any world was built
 
 
 def test_physics_blow_up_fails_the_attempt_and_the_heap_recovers(box: tuple[ObjectSpec, Path]) -> None:
@@ -196,13 +221,13 @@ def test_carried_load_is_isolated_from_the_frozen_heap_only_while_carried(box: t
     with BinPickingSim(spec, path, SimSettings(attempts=4, n_instances=4), seed=3) as sim:
         w = sim.world
         seen = []
-        orig = w._set_isolated
+        orig = w.set_isolated
 
         def spy(on: bool) -> None:
             orig(on)
             seen.append((on, w._isolated))
 
-        w._set_isolated = spy  # type: ignore[method-assign]
+        w.set_isolated = spy  # type: ignore[method-assign]
         statuses = [sim.attempt(i, GraspParams.from_point(GOOD)).outcome.status for i in range(4)]
         assert any(s in (AttemptStatus.DELIVERED, AttemptStatus.DROPPED) for s in statuses)
         assert (True, True) in seen and seen[-1] == (False, False) and not w._isolated
