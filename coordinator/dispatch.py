@@ -181,6 +181,8 @@ class DispatchConfig:
     handback_backoff_s: float = 0.5
     suspect_backoff_s: float = 0.5
     finished_memory: int = 100_000
+    #: most slots of all workers together; a worker whose join would pass it is ignored (logged)
+    max_total_slots: int = 16_384
 
     def __post_init__(self) -> None:
         if self.max_attempts < 1:
@@ -283,6 +285,7 @@ class Dispatcher:
         )
         self._thread: threading.Thread | None = None
         self._liveliness_sub: Any = None
+        self.paused = False  # see pause()
         self._closed = False
 
     # --- public API (any thread) ---------------------------------------------------------------
@@ -537,6 +540,12 @@ class Dispatcher:
             if w is not None:
                 w.last_seen = time.time()
                 return
+            total = sum(len(x.slots) for x in self._workers.values())
+            if total + slots > self.config.max_total_slots:
+                log.warning(
+                    "ignoring worker %s with %d slots: the farm would have %d slots, more than "
+                    "max_total_slots = %d", worker_id, slots, total + slots, self.config.max_total_slots)
+                return
             w = _Worker(worker_id=worker_id, gen=next(self._gen), slots=[_Slot(i, keys.slot_job(worker_id, i)) for i in range(slots)])
             self._workers[worker_id] = w
             for s in w.slots:
@@ -742,7 +751,17 @@ class Dispatcher:
             return w, s
         return None
 
+    def pause(self, paused: bool) -> None:
+        """Hold (True) or release (False) the queued jobs: while held no job is sent to a slot
+        (jobs already running finish). The service holds them while its memory cannot be written."""
+        if paused != self.paused:
+            self.paused = paused
+            log.warning("dispatch %s", "paused: queued jobs are held" if paused else "resumed")
+            self._wake.set()
+
     def _pump(self) -> None:
+        if self.paused:
+            return
         while self._n_queued > 0 and self._free:
             ws = self._pop_slot()
             if ws is None:

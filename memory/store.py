@@ -19,9 +19,11 @@ process per file (a second process cannot open it, not even read-only, while the
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
+import re
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -47,6 +49,7 @@ from memory.records import (
 from memory.schema import CURRENT_VERSION, MIGRATIONS
 from shared.errors import (
     MemoryStoreError,
+    QueryTimeoutError,
     ReadOnlyQueryError,
     SchemaVersionError,
     UnknownObjectError,
@@ -69,8 +72,66 @@ QUERY_TABLE_FUNCTIONS = frozenset({
 })
 #: scalar functions with side effects (sequence advance, session RNG state)
 QUERY_FORBIDDEN_FUNCTIONS = frozenset({"nextval", "setseed"})
+#: a user query is stopped after this many seconds (coordinator: ``--query-timeout``)
+QUERY_TIMEOUT_S = 30.0
+#: the DuckDB memory limit and spill cap of a sandboxed (coordinator's) database
+QUERY_MEMORY_LIMIT = "2GB"
+QUERY_MAX_TEMP = "4GB"
+#: longest SQL text accepted
+MAX_QUERY_CHARS = 100_000
 #: schemas a read-only query may name besides the memory's own ``main``
 QUERY_SCHEMAS = frozenset({"", "main", "information_schema", "pg_catalog"})
+
+
+def _cte_names(node: dict[str, Any]) -> list[str]:
+    cm = node.get("cte_map")
+    if not isinstance(cm, dict):
+        return []
+    return [str(e["key"]).lower() for e in cm.get("map", []) if isinstance(e, dict) and "key" in e]
+
+
+def _walk_scoped(node: Any) -> Iterator[tuple[dict[str, Any], frozenset[str]]]:
+    """Every JSON object of a ``json_serialize_sql`` tree with the CTE names in scope there: a
+    node's ``cte_map`` names are visible in that node and below it (a CTE body sees the CTEs
+    defined before it and itself, for ``WITH RECURSIVE``), never in its parents or siblings."""
+    stack: list[tuple[Any, frozenset[str]]] = [(node, frozenset())]
+    while stack:
+        cur, scope = stack.pop()
+        if isinstance(cur, dict):
+            names = _cte_names(cur)
+            inner = scope | frozenset(names)
+            yield cur, inner
+            for k, v in cur.items():
+                if k == "cte_map" and isinstance(v, dict):
+                    seen = set(scope)
+                    for e in v.get("map", []):
+                        if isinstance(e, dict) and "key" in e:
+                            seen.add(str(e["key"]).lower())
+                            stack.append((e.get("value"), frozenset(seen)))
+                        else:
+                            stack.append((e, inner))
+                else:
+                    stack.append((v, inner))
+        elif isinstance(cur, list):
+            stack.extend((v, scope) for v in cur)
+
+
+def _wal(path: Path) -> Path:
+    return path.with_name(path.name + ".wal")
+
+
+def _remove_new(path: Path) -> None:
+    """Remove a memory file (and its WAL) that this process just created and could not finish."""
+    for p in (path, _wal(path)):
+        with contextlib.suppress(OSError):
+            p.unlink()
+
+
+def _size(text: str) -> str:
+    """A DuckDB size setting (``2GB``, ``500MiB``), checked so it can be put in a SET statement."""
+    if not isinstance(text, str) or not re.fullmatch(r"\d+(\.\d+)?\s*(B|KB|MB|GB|TB|KiB|MiB|GiB|TiB)", text.strip()):
+        raise MemoryStoreError(f"{text!r} is not a size such as 2GB or 512MiB")
+    return text.strip()
 
 
 def _walk(node: Any) -> Iterator[dict[str, Any]]:
@@ -125,6 +186,7 @@ class MemoryStore:
         self.read_only = read_only
         self._lock = threading.RLock()
         self._closed = False
+        self._sandboxed = False
 
     # ------------------------------------------------------------------ open / close
     @classmethod
@@ -146,6 +208,11 @@ class MemoryStore:
                 raise MemoryStoreError(f"{path} is not a file; give the path of a memory file")
             with path.open("rb") as f:
                 head = f.read(12)
+            if not head:
+                raise MemoryStoreError(
+                    f"{path} exists but is not a DuckDB database: it is empty (0 bytes), as an older "
+                    "bofarm left it after a start that failed (e.g. on a full disk); it was left "
+                    "untouched: delete it if it is that, or pass another path")
             if len(head) < 12 or head[8:12] != _DUCKDB_MAGIC:
                 raise MemoryStoreError(
                     f"{path} exists but is not a DuckDB database (foreign or corrupt file); "
@@ -156,9 +223,15 @@ class MemoryStore:
                 f"memory file {path} does not exist (check the path; a read-only open never creates one)")
         elif not path.parent.is_dir():
             raise MemoryStoreError(f"directory {path.parent} does not exist; create it first")
+        created = not path.exists()
         try:
             conn = duckdb.connect(str(path), read_only=read_only)
         except duckdb.Error as e:
+            if created:  # a failed start leaves no file behind (it would block the next start)
+                _remove_new(path)
+            if "No space left" in str(e):
+                raise MemoryStoreError(f"cannot create memory file {path}: no space left on its disk; free some and "
+                                       f"start again (nothing was left behind) ({e})") from e
             msg = str(e)
             if "lock" in msg.lower():
                 raise MemoryStoreError(
@@ -170,7 +243,10 @@ class MemoryStore:
         try:
             store._prepare()
         except BaseException:
-            conn.close()
+            with contextlib.suppress(Exception):
+                conn.close()
+            if created:
+                _remove_new(path)
             raise
         return store
 
@@ -329,11 +405,7 @@ class MemoryStore:
             created_at=r["created_at"], updated_at=r["updated_at"] or r["created_at"],
         )
 
-    def put_run(self, rec: RunRecord) -> None:
-        """Insert or replace a run (every field but ``run_id`` and ``created_at`` is updated)."""
-        with self._tx(f"storing run {rec.run_id!r}"):
-            self._conn.execute(
-                """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
+    _PUT_RUN = """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status, bounds,
                                      similar_object, similar_distance, setup, bo_state, created_at,
                                      updated_at, status_reason)
                    VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
@@ -343,11 +415,60 @@ class MemoryStore:
                      similar_object = excluded.similar_object,
                      similar_distance = excluded.similar_distance, setup = excluded.setup,
                      bo_state = excluded.bo_state, updated_at = excluded.updated_at,
-                     status_reason = excluded.status_reason""",
-                [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
-                 _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
-                 _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at, rec.status_reason],
-            )
+                     status_reason = excluded.status_reason"""
+
+    @staticmethod
+    def _run_row(rec: RunRecord) -> list[Any]:
+        return [rec.run_id, rec.campaign_id, rec.object_name, rec.condition, rec.seed, rec.status,
+                _bounds_json(rec.bounds), rec.similar_object, rec.similar_distance,
+                _json(rec.setup), _json(rec.bo_state), rec.created_at, rec.updated_at, rec.status_reason]
+
+    def put_run(self, rec: RunRecord) -> None:
+        """Insert or replace a run (every field but ``run_id`` and ``created_at`` is updated)."""
+        self.put_runs([rec])
+
+    def put_runs(self, recs: Sequence[RunRecord]) -> None:
+        """:meth:`put_run` of several runs in one transaction (the loop's runs started in one step)."""
+        if not recs:
+            return
+        what = f"storing run {recs[0].run_id!r}" if len(recs) == 1 else f"storing {len(recs)} runs"
+        with self._tx(what):
+            if len(recs) == 1:
+                self._conn.execute(self._PUT_RUN, self._run_row(recs[0]))
+            else:  # one statement (executemany of an upsert costs ~20 ms a row in DuckDB)
+                cols = [list(c) for c in zip(*[self._run_row(r) for r in recs])]
+                sql = self._PUT_RUN.replace(
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    "SELECT " + ", ".join(["unnest(?)"] * len(cols)))
+                self._conn.execute(sql, cols)
+
+    def end_campaign(self, campaign_id: str, status: str, run_status: str, reason: str | None,
+                     new_runs: Sequence[RunRecord] = ()) -> int:
+        """End a campaign in **one** transaction (cancel: issue 17, finding 6): the campaign's
+        status, every one of its unfinished runs' status (``run_status``, ``reason``; their BO
+        snapshots are kept), and the rows of runs that never started (``new_runs``, inserted
+        with one statement). A crash leaves either all of it or none. Returns the runs updated."""
+        now = utcnow()
+        with self._tx(f"ending campaign {campaign_id!r}"):
+            n = self._conn.execute(
+                "UPDATE campaigns SET status = ?, updated_at = ? WHERE campaign_id = ? RETURNING 1",
+                [status, now, campaign_id]).fetchall()
+            if not n:
+                raise MemoryStoreError(f"unknown campaign {campaign_id!r}; store it with put_campaign first")
+            updated = self._conn.execute(
+                "UPDATE runs SET status = ?, status_reason = ?, updated_at = ? WHERE campaign_id = ? "
+                "AND status NOT IN ('done', 'aborted', 'cancelled') RETURNING 1",
+                [run_status, reason, now, campaign_id]).fetchall()
+            if new_runs:
+                cols = list(zip(*[(r.run_id, r.campaign_id, r.object_name, r.condition, r.seed, r.status,
+                                   r.status_reason, r.created_at, r.updated_at) for r in new_runs]))
+                self._conn.execute(
+                    """INSERT INTO runs (run_id, campaign_id, object_name, condition, seed, status,
+                                         status_reason, created_at, updated_at)
+                       SELECT unnest(?), unnest(?), unnest(?), unnest(?), unnest(?), unnest(?),
+                              unnest(?), unnest(?), unnest(?)""",
+                    [list(c) for c in cols])
+        return len(updated) + len(new_runs)
 
     def set_run_status(self, run_id: str, status: str, run_state: dict[str, Any] | None = None,
                        reason: str | None = None) -> None:
@@ -743,15 +864,50 @@ class MemoryStore:
             created_at=r["created_at"])
 
     # ------------------------------------------------------------------ read-only access
-    def query(self, sql: str, limit: int = 1000) -> tuple[list[str], list[tuple[Any, ...]], bool]:
+    def sandbox(self, memory_limit: str = QUERY_MEMORY_LIMIT, max_temp: str = QUERY_MAX_TEMP) -> None:
+        """Lock this process's DuckDB database down for user SQL (the coordinator calls it once at
+        start): no file, URL or other-database access (``enable_external_access=false``), no
+        extension installed or loaded on demand, no Python-variable scans, a ``memory_limit``
+        and a cap on spilled temporary files, and the configuration **locked** so that no
+        statement can change it back. Every connection of the database is affected (DuckDB's
+        settings are per database): after it, :meth:`export` (``COPY ... TO``) fails, so the
+        coordinator never exports; ``farm memory export`` opens the file in its own process.
+        Idempotent."""
+        with self._lock:
+            self._check_open()
+            if self._sandboxed:
+                return
+            with self._translate("locking the memory's query configuration"):
+                for stmt in (
+                    "SET enable_external_access = false",
+                    "SET autoinstall_known_extensions = false",
+                    "SET autoload_known_extensions = false",
+                    "SET python_enable_replacements = false",
+                    f"SET memory_limit = '{_size(memory_limit)}'",
+                    f"SET max_temp_directory_size = '{_size(max_temp)}'",
+                    "SET lock_configuration = true",
+                ):
+                    self._conn.execute(stmt)
+            self._sandboxed = True
+
+    def query(
+        self, sql: str, limit: int = 1000, *, timeout_s: float | None = QUERY_TIMEOUT_S
+    ) -> tuple[list[str], list[tuple[Any, ...]], bool]:
         """Run one read-only statement; return ``(columns, rows, truncated)``.
 
         Only a single ``SELECT`` (including ``WITH ...``, ``VALUES``, ``FROM t``) is accepted,
-        decided by DuckDB's own parser; anything else raises :class:`ReadOnlyQueryError`. At most
-        ``limit`` rows come back (1 <= limit <= 1,000,000); ``truncated`` says more existed.
+        decided by DuckDB's own parser, reading only the memory's own tables and views (CTE
+        names count only inside their scope); anything else raises :class:`ReadOnlyQueryError`.
+        It runs on a connection of its own (a cursor: never the connection, nor the lock, that
+        records results) inside a ``READ ONLY`` transaction, and is interrupted after
+        ``timeout_s`` seconds (:class:`QueryTimeoutError`; ``None``: no limit). At most ``limit``
+        rows come back (1 <= limit <= 1,000,000); ``truncated`` says more existed. The file
+        system, network and configuration are closed by :meth:`sandbox` (the coordinator's).
         """
         if not isinstance(limit, int) or not 1 <= limit <= MAX_QUERY_ROWS:
             raise ReadOnlyQueryError(f"limit must be an integer in 1..{MAX_QUERY_ROWS}, got {limit!r}")
+        if not isinstance(sql, str) or len(sql) > MAX_QUERY_CHARS:
+            raise ReadOnlyQueryError(f"the query is longer than {MAX_QUERY_CHARS} characters; shorten it")
         try:
             stmts = duckdb.extract_statements(sql)
         except duckdb.Error as e:
@@ -762,34 +918,66 @@ class MemoryStore:
         if st.type != duckdb.StatementType.SELECT:
             raise ReadOnlyQueryError(
                 f"only read-only SELECT queries are allowed; this is a {st.type.name} statement")
-        with self._lock:
+        with self._lock:  # only to make the cursor; the query runs without the recording lock
             self._check_open()
-            self._check_sources(st.query)
+            with self._translate("opening a query connection"):
+                cur = self._conn.cursor()
+        timer = None
+        timed_out = threading.Event()
+        if timeout_s is not None:
+            def stop() -> None:
+                timed_out.set()
+                with contextlib.suppress(Exception):
+                    cur.interrupt()
+
+            timer = threading.Timer(timeout_s, stop)
+            timer.daemon = True
+            timer.start()
+        try:
             try:
-                rel = self._conn.sql(st.query)
+                cur.execute("BEGIN TRANSACTION READ ONLY")
+                self._check_sources(st.query, cur)
+                rel = cur.sql(st.query)
                 cols = list(rel.columns)
                 rows = rel.limit(limit + 1).fetchall()
             except duckdb.Error as e:
+                if timed_out.is_set() or isinstance(e, duckdb.InterruptException):
+                    raise QueryTimeoutError(
+                        f"the query ran longer than the time limit of {timeout_s:g} s and was stopped; "
+                        "narrow it (WHERE, LIMIT, fewer joins) or aggregate in smaller steps") from None
+                if isinstance(e, duckdb.OutOfMemoryException):
+                    raise ReadOnlyQueryError(
+                        f"the query needed more memory than the query memory limit; narrow it ({e})") from None
                 raise ReadOnlyQueryError(f"the query failed: {e}") from e
+        finally:
+            if timer is not None:
+                timer.cancel()
+            with contextlib.suppress(Exception):
+                cur.execute("ROLLBACK")
+            with contextlib.suppress(Exception):
+                cur.close()
         truncated = len(rows) > limit
         return cols, rows[:limit], truncated
 
-    def _check_sources(self, sql: str) -> None:
-        """Refuse a SELECT that reads anything but the memory's tables/views, CTEs, generators
-        and metadata: no ``read_csv``/``read_text``/``glob``, no ``FROM 'file.parquet'`` or URL
-        (DuckDB replacement scans), no other attached catalog. Decided on DuckDB's parse tree."""
+    def _check_sources(self, sql: str, conn: duckdb.DuckDBPyConnection | None = None) -> None:
+        """Refuse a SELECT that reads anything but the memory's tables/views, CTEs in scope,
+        generators and metadata: no ``read_csv``/``read_text``/``glob``, no ``FROM
+        'file.parquet'`` or URL (DuckDB replacement scans), no other attached catalog. Decided on
+        DuckDB's parse tree. A CTE name is a table only inside the query node that defines it
+        (and its subqueries): ``SELECT * FROM 'x.csv' WHERE EXISTS (WITH "x.csv" AS (...) ...)``
+        is refused (issue 17, finding 2). A second line behind :meth:`sandbox`."""
+        c = conn if conn is not None else self._conn
         try:
-            raw = self._conn.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0]
+            raw = c.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()[0][0]
             tree = json.loads(raw)
         except (duckdb.Error, ValueError) as e:
             raise ReadOnlyQueryError(f"the query could not be analysed: {e}") from e
         if tree.get("error"):
             raise ReadOnlyQueryError(f"the query could not be analysed: {tree.get('error_message', tree)}")
-        nodes = list(_walk(tree["statements"]))
-        ctes = {str(e["key"]).lower() for n in nodes if isinstance(n.get("cte_map"), dict)
-                for e in n["cte_map"].get("map", []) if isinstance(e, dict) and "key" in e}
-        known = {k.lower() for k in self.relations()} | ctes
-        for n in nodes:
+        rels = self._relations(c)
+        known = {k.lower() for k in rels}
+        catalog = str(c.execute("SELECT current_database()").fetchall()[0][0]).lower()
+        for n, scope in _walk_scoped(tree["statements"]):
             kind = n.get("type")
             if n.get("class") == "FUNCTION" and str(n.get("function_name", "")).lower() in QUERY_FORBIDDEN_FUNCTIONS:
                 raise ReadOnlyQueryError(f"{n['function_name']}() changes state; it is not allowed in a memory query")
@@ -802,15 +990,15 @@ class MemoryStore:
             elif kind == "BASE_TABLE":
                 name = str(n.get("table_name", ""))
                 schema = str(n.get("schema_name", "")).lower()
-                catalog = str(n.get("catalog_name", "")).lower()
-                if catalog not in ("", self._catalog) or schema not in QUERY_SCHEMAS:
+                cat = str(n.get("catalog_name", "")).lower()
+                if cat not in ("", catalog) or schema not in QUERY_SCHEMAS:
                     raise ReadOnlyQueryError(
-                        f"{catalog + '.' if catalog else ''}{schema}.{name} is outside the memory; "
+                        f"{cat + '.' if cat else ''}{schema}.{name} is outside the memory; "
                         "query its own tables and views")
-                if schema in ("", "main") and name.lower() not in known:
+                if schema in ("", "main") and name.lower() not in known and (schema or name.lower() not in scope):
                     raise ReadOnlyQueryError(
-                        f"no table or view {name!r} in the memory (files and URLs cannot be read by "
-                        f"a memory query); known: {sorted(self.relations())}")
+                        f"no table or view {name[:200]!r} in the memory (files and URLs cannot be read by "
+                        f"a memory query); known: {sorted(rels)}")
 
     @property
     def _catalog(self) -> str:
@@ -823,6 +1011,13 @@ class MemoryStore:
             """SELECT table_name, table_type FROM information_schema.tables
                WHERE table_catalog = current_database() ORDER BY table_name""")
         return {r["table_name"]: ("view" if r["table_type"] == "VIEW" else "table") for r in rows}
+
+    @staticmethod
+    def _relations(c: duckdb.DuckDBPyConnection) -> dict[str, str]:
+        rows = c.execute(
+            """SELECT table_name, table_type FROM information_schema.tables
+               WHERE table_catalog = current_database() ORDER BY table_name""").fetchall()
+        return {r[0]: ("view" if r[1] == "VIEW" else "table") for r in rows}
 
     def export(self, relation: str, out: str | Path, fmt: Literal["parquet", "csv"] = "parquet",
                overwrite: bool = False) -> int:

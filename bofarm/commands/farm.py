@@ -146,6 +146,13 @@ def render_status(reply: StatusReply) -> RenderableType:
     parts: list[Any] = [render_campaigns(reply.campaigns)]
     parts += [render_runs(c) for c in reply.campaigns if c.runs]
     parts.append(render_workers(reply.workers, reply.queued_jobs))
+    from rich.text import Text
+
+    if reply.memory_error:
+        parts.append(Text(f"MEMORY NOT WRITABLE: {reply.memory_error}", style="bold red"))
+    if reply.security == "insecure":
+        parts.append(Text("INSECURE: this coordinator admits unauthenticated clients beyond loopback: any client can "
+                          "submit, read the memory and forge results (docs/security.md)", style="bold red"))
     return Group(*parts)
 
 
@@ -239,6 +246,16 @@ def register(app: typer.Typer) -> None:
         proposal_threads: Annotated[
             int, typer.Option("--proposal-threads", min=1, max=64, help="Threads computing BO proposals (GP + CMA-ES).")
         ] = 1,
+        query_timeout: Annotated[
+            float, typer.Option("--query-timeout", min=0.1, max=3600, help="Seconds a `farm query` may run before it is stopped.")
+        ] = 30.0,
+        insecure: Annotated[
+            bool,
+            typer.Option(
+                "--insecure",
+                help="Allow listening beyond loopback without client authentication (warns on every start).",
+            ),
+        ] = False,
         security: SecurityOpt = None,
     ) -> None:
         """Run the coordinator (Zenoh router, memory owner, BO runs, scheduling).
@@ -247,8 +264,12 @@ def register(app: typer.Typer) -> None:
         workers' slots, until Ctrl-C / SIGTERM. Restarted on the same --db it resumes every
         unfinished campaign where it stopped.
 
-        Example: farm coordinator --db farm.duckdb --listen tcp/0.0.0.0:7447
+        Closed by default: it listens on tcp/127.0.0.1:7447 only; to listen on the network give
+        --security with mTLS or user/password (docs/security.md), or --insecure (warned).
+
+        Example: farm coordinator --db farm.duckdb --listen tls/0.0.0.0:7447 --security coordinator.yaml
         """
+        import logging
         import signal
 
         from rich.console import Console
@@ -256,6 +277,8 @@ def register(app: typer.Typer) -> None:
         from coordinator.dispatch import DispatchConfig
         from coordinator.service import CoordinatorConfig, CoordinatorService
         from shared.transport import Mode, TransportConfig
+
+        from shared.security import check_exposure
 
         sec: dict[str, Any] = {}
         if security is not None:
@@ -265,12 +288,26 @@ def register(app: typer.Typer) -> None:
                 mode=Mode.CLIENT, connect=tuple(connect), listen=tuple(listen or ()), connect_timeout_s=None, **sec
             )
         else:
-            transport = TransportConfig.router(listen or ["tcp/0.0.0.0:7447"], **sec)
+            transport = TransportConfig.router(listen or [DEFAULT_CONNECT], **sec)
+        console = Console(stderr=True)
+        warning = check_exposure(transport.listen, sec.get("security"), insecure)
+        if warning:
+            logging.getLogger("bofarm.coordinator").warning("%s", warning)
+            console.print(f"[bold red]WARNING[/] {warning}", highlight=False, soft_wrap=True)
+        from shared.security import authenticates_clients, is_loopback_endpoint
+
+        if warning:
+            exposure = "insecure"
+        elif authenticates_clients(sec.get("security")):
+            exposure = "authenticated"
+        else:
+            exposure = "loopback" if all(is_loopback_endpoint(e) for e in transport.listen) else "external router"
         svc = CoordinatorService(
             str(db),
             transport,
             dispatch_config=DispatchConfig(max_attempts=max_attempts),
-            coordinator_config=CoordinatorConfig(proposal_threads=proposal_threads),
+            coordinator_config=CoordinatorConfig(
+                proposal_threads=proposal_threads, query_timeout_s=query_timeout, exposure=exposure),
         )
 
         def _stop(signum: int, frame: Any) -> None:
@@ -278,7 +315,6 @@ def register(app: typer.Typer) -> None:
 
         signal.signal(signal.SIGTERM, _stop)
         signal.signal(signal.SIGINT, _stop)
-        console = Console(stderr=True)
         svc.start(background=False)
         where = ", ".join(transport.listen or transport.connect)
         assert svc.coordinator is not None  # noqa: S101
@@ -310,24 +346,22 @@ def register(app: typer.Typer) -> None:
         from coordinator.campaign import check_bo, expand_runs, format_of, load_campaign
         from shared.protocol_control import SubmitRequest
 
-        campaign = load_campaign(file)
+        campaign = load_campaign(file)  # reads at most MAX_CAMPAIGN_BYTES
         if check:
             from shared import catalogue
 
             check_bo(campaign, str(file))
-            load_campaign(file, known_objects=catalogue.names(include_foreign=True))
+            # the objects a fresh coordinator knows (built-in catalogue, as coordinator.service.objects)
+            load_campaign(file, known_objects=catalogue.names())
             n = len(expand_runs(campaign, "check"))
             typer.echo(
                 f"{file}: valid campaign {campaign.name!r}: {n} runs of {campaign.budget.total} evaluations "
                 "(objects checked against the built-in catalogue; the coordinator also knows its memory's objects)"
             )
             return
-        from shared.errors import ConfigError
-        from shared.protocol_control import MAX_CONTROL_BYTES
+        from coordinator.campaign import read_campaign_text
 
-        text = file.read_text()
-        if len(text) > MAX_CONTROL_BYTES:
-            raise ConfigError(f"{file}: {len(text)} bytes is larger than a campaign file may be ({MAX_CONTROL_BYTES} bytes)")
+        text = read_campaign_text(file)
         reply = _request(connect, SubmitRequest(text=text, format=format_of(file), filename=str(file)), timeout, security)
         if json_out:
             typer.echo(reply.model_dump_json())

@@ -145,11 +145,14 @@ class ControlHandler:
                     return StatusReply(ok=False, error=f"no campaign {req.campaign_id!r}; `farm list` shows the ids")
             campaigns = campaign_infos(t.store, t.campaigns, t.machines, req.campaign_id, with_runs=True)
             now = t.clock()
+            rec = getattr(t, "recorder", None)
             return StatusReply(
                 ok=True,
                 campaigns=campaigns,
                 workers=worker_infos(t.dispatcher.workers(), now),
                 queued_jobs=t.dispatcher.queued(),
+                memory_error=rec.error if rec is not None else None,
+                security=getattr(t, "exposure", None),
             )
         if isinstance(req, ListRequest):
             return ListReply(ok=True, campaigns=campaign_infos(t.store, t.campaigns, t.machines, None, with_runs=False))
@@ -158,7 +161,9 @@ class ControlHandler:
     def _answer_query(self, req: QueryRequest, reply: Callable[[Message], None]) -> None:
         """On the query thread: a read-only SQL query of the memory."""
         try:
-            cols, rows, truncated = self.target.store.query(req.sql, req.limit)
+            cfg = getattr(self.target, "config", None)
+            timeout = getattr(cfg, "query_timeout_s", 30.0)
+            cols, rows, truncated = self.target.store.query(req.sql, req.limit, timeout_s=timeout)
             reply(QueryReply(ok=True, columns=cols, rows=[[_jsonable(v) for v in r] for r in rows], truncated=truncated))
         except BofarmError as e:
             reply(QueryReply(ok=False, error=str(e)))

@@ -64,7 +64,7 @@ from coordinator.runmachine import (
 from coordinator.scheduler import Candidate, Scheduler
 from coordinator.service.control import ControlHandler, ControlItem
 from coordinator.service.objects import ObjectResolver, remember_objects
-from coordinator.service.recording import Recorder, RunHistory, epoch_of, naive_utc, run_history
+from coordinator.service.recording import Recorder, RunHistory, _run_record, epoch_of, naive_utc, run_history
 from coordinator.service.setup import (
     BOFactory,
     BORestore,
@@ -76,7 +76,7 @@ from coordinator.service.setup import (
     set_up_run,
     update_object_memory,
 )
-from shared.errors import InvalidTransitionError, UnknownObjectError
+from shared.errors import InvalidTransitionError, MemoryStoreError, UnknownObjectError
 from shared.protocol import Message
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -134,6 +134,12 @@ class CoordinatorConfig:
     #: results told to the BO engines are written in one transaction per loop step (at most
     #: this many per transaction; ``1`` writes each one at once, as before)
     record_batch_max: int = 256
+    #: a user SQL query (``farm query``) is interrupted after this many seconds
+    query_timeout_s: float = 30.0
+    #: DuckDB memory limit of the coordinator's database (user queries included; issue 17)
+    query_memory_limit: str = "2GB"
+    #: how the coordinator is reachable ("loopback", "authenticated", "insecure", ...), for status
+    exposure: str | None = None
 
 
 class Coordinator:
@@ -182,6 +188,7 @@ class Coordinator:
         self._pump_thread: threading.Thread | None = None
         self.errors: list[str] = []  # recent rejected inputs / internal errors (bounded)
         self.recorder = Recorder(store, batch_max=config.record_batch_max, note_error=self.note_error)
+        self.exposure = config.exposure
         self.control = ControlHandler(self)
 
     # ------------------------------------------------------------------ lifecycle
@@ -398,7 +405,8 @@ class Coordinator:
         cs = self.campaigns.get(m.spec.campaign_id)
         if cs is not None and cs.state == "queued":
             cs.state = "running"
-            self.store.set_campaign_status(cs.campaign_id, "running")
+            cid = cs.campaign_id
+            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "running"))
 
     def _finished(self, m: RunMachine, cmd: Finished) -> None:
         self.recorder.run_finished(m, cmd)
@@ -423,7 +431,8 @@ class Coordinator:
                     self._execute(r, r.handle(SourcesDone()))
         if all(r.state.is_finished() for r in runs) and cs.state not in ("done", "cancelled"):
             cs.state = "done"
-            self.store.set_campaign_status(cs.campaign_id, "done")
+            cid = cs.campaign_id
+            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "done"))
             self.scheduler.forget(cs.campaign_id)
             log.info("campaign %s done", cs.campaign_id)
 
@@ -433,6 +442,12 @@ class Coordinator:
         return self.dispatcher.free_slots() - self.dispatcher.queued() - self._asking_points
 
     def _schedule(self) -> None:
+        healthy = self.recorder.healthy
+        pause = getattr(self.dispatcher, "pause", None)
+        if pause is not None:
+            pause(not healthy)  # queued jobs are held too, not only new asks
+        if not healthy:
+            return  # the memory cannot be written: no new work until the queued writes are stored
         cap = self.capacity()
         if cap <= 0:
             return
@@ -451,6 +466,8 @@ class Coordinator:
         from memory.records import CampaignRecord
 
         where = filename or "campaign"
+        if not self.recorder.flush(force=True):
+            raise MemoryStoreError(f"not queued: {self.recorder.error}")
         campaign = parse_campaign(text, "toml" if fmt == "toml" else "yaml", known_objects=self.resolver.names(), where=where)
         check_bo(campaign, where)
         # run what is stored (every setting pinned), so a resumed campaign is the same campaign
@@ -506,16 +523,32 @@ class Coordinator:
             if self.store.get_campaign(campaign_id) is not None:
                 raise UnknownObjectError(f"campaign {campaign_id!r} is already finished; nothing to cancel")
             raise UnknownObjectError(f"no campaign {campaign_id!r}; `farm list` shows the campaign ids")
-        n = 0
-        for run_id in cs.runs:
-            m = self.machines[run_id]
-            if not m.state.is_finished():
-                n += 1
-                self._execute(m, m.handle(Cancel()))
+        # one pass over the runs and one transaction (issue 17, finding 6: cancelling was
+        # O(runs^2) with a write per run, and a restart in between resumed part of it)
+        # the evaluations told so far are stored first; nothing changes unless the cancel is stored
+        if not self.recorder.flush(force=True):
+            raise MemoryStoreError(f"not cancelled: {self.recorder.error}; cancel again once the memory is writable")
+        ended = [self.machines[r] for r in cs.runs if not self.machines[r].state.is_finished()]
+        stored = {r.run_id for r in self.store.list_runs(campaign_id=campaign_id)}
+        new_rows = [_run_record(m, RunState.CANCELLED.value, status_reason="cancelled")
+                    for m in ended if m.run_id not in stored]
+        self.store.end_campaign(campaign_id, "cancelled", RunState.CANCELLED.value, "cancelled", new_rows)
+        for m in ended:
+            for cmd in m.handle(Cancel()):
+                if not isinstance(cmd, Finished):  # its Finished is what end_campaign stored
+                    self._execute(m, [cmd])
         cs.state = "cancelled"
-        self.store.set_campaign_status(campaign_id, "cancelled")
         self.scheduler.forget(campaign_id)
-        return n
+        # the developmental memory of an object whose other runs are done (as _after_run_finished)
+        runs = self._runs(cs)
+        for obj in sorted({m.spec.object_name for m in ended}):
+            same = [r for r in runs if r.spec.object_name == obj]
+            if any(r.state is RunState.DONE for r in same):
+                settings = same[0].spec.settings
+                self._updates.append(self._setup_executor.submit(self._update_memory, obj, settings))
+        self._updates = [f for f in self._updates if not f.done()]
+        log.info("campaign %s cancelled: %d unfinished runs", campaign_id, len(ended))
+        return len(ended)
 
     def resume(self) -> int:
         """Reload every unfinished campaign from the memory and continue its runs where they
