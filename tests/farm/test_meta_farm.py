@@ -5,10 +5,10 @@ Dispatcher, DuckDB memory, BORun, PointNet similarity, bounds reducer, bounding 
 from __future__ import annotations
 
 import json
-import time
 
 from coordinator.demo import LocalFarm
-from shared.protocol_control import ControlClient, QueryRequest, StatusRequest, SubmitRequest
+from shared.protocol_control import ControlClient
+from tests.farm.localfarm_client import query, run_campaign
 
 CAMPAIGN = """
 name: meta farm
@@ -26,26 +26,11 @@ seed: 13
 """
 
 
-def query(c, sql):
-    rep = c.request(QueryRequest(sql=sql, limit=1000))
-    assert rep.ok, rep.error
-    return [dict(zip(rep.columns, row)) for row in rep.rows]
-
-
 def test_meta_campaign_on_a_local_farm():
     with LocalFarm(workers=2, evaluator="trivial") as farm:
         farm.wait_for_workers(timeout_s=90)
         with ControlClient(farm.endpoint) as c:
-            rep = c.request(SubmitRequest(text=CAMPAIGN))
-            assert rep.ok, rep.error
-            cid = rep.campaign_id
-            t0 = time.monotonic()
-            while True:
-                st = c.request(StatusRequest(campaign_id=cid)).campaigns[0]
-                if st.state in ("done", "cancelled"):
-                    break
-                assert time.monotonic() - t0 < 180, st
-                time.sleep(0.3)
+            cid, st = run_campaign(c, CAMPAIGN)
             assert st.state == "done" and st.n_done == 7
             rows = query(
                 c, f"SELECT run_id, object_name, condition, status, similar_object, similar_distance, bounds, setup, "

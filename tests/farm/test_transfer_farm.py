@@ -6,10 +6,10 @@ engine is a TransferRun over the 2 nearest known objects' finished runs, what it
 from __future__ import annotations
 
 import json
-import time
 
 from coordinator.demo import LocalFarm
-from shared.protocol_control import ControlClient, QueryRequest, StatusRequest, SubmitRequest
+from shared.protocol_control import ControlClient
+from tests.farm.localfarm_client import query, run_campaign
 
 CAMPAIGN = """
 name: transfer farm
@@ -27,12 +27,6 @@ seed: 17
 """
 
 
-def query(c, sql):
-    rep = c.request(QueryRequest(sql=sql, limit=1000))
-    assert rep.ok, rep.error
-    return [dict(zip(rep.columns, row)) for row in rep.rows]
-
-
 def _json(v):
     return json.loads(v) if isinstance(v, str) else v
 
@@ -41,16 +35,7 @@ def test_transfer_campaign_on_a_local_farm():
     with LocalFarm(workers=2, evaluator="trivial") as farm:
         farm.wait_for_workers(timeout_s=90)
         with ControlClient(farm.endpoint) as c:
-            rep = c.request(SubmitRequest(text=CAMPAIGN))
-            assert rep.ok, rep.error
-            cid = rep.campaign_id
-            t0 = time.monotonic()
-            while True:
-                st = c.request(StatusRequest(campaign_id=cid)).campaigns[0]
-                if st.state in ("done", "cancelled"):
-                    break
-                assert time.monotonic() - t0 < 180, st
-                time.sleep(0.3)
+            cid, st = run_campaign(c, CAMPAIGN)
             assert st.state == "done" and st.n_done == 6, st
             rows = query(c, f"SELECT run_id, object_name, condition, status, similar_object, setup, bo_state, bounds "
                             f"FROM runs WHERE campaign_id = '{cid}' ORDER BY run_id")

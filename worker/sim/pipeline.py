@@ -213,6 +213,14 @@ def _peaks(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> tu
     return smoothed, kept
 
 
+def _pixel_frame(smoothed: np.ndarray, geo: ImageGeometry, params: GraspParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """The pixel centres' world x and y ``(H, W)`` (mm) of ``smoothed``'s grid and the grasp
+    window's radius in pixels (``p6``)."""
+    h, w = smoothed.shape
+    xw, yw, _ = _grid(geo, h, w)
+    return xw, yw, params.window_mm / geo.px_mm
+
+
 def _window_axis(px_x: np.ndarray, px_y: np.ndarray, params: GraspParams) -> tuple[float, float, float] | None:
     """Step 4 of both pipeline versions, from the grasp window's pixel centres (mm, world):
     ``(cx, cy, yaw)`` — its centroid and the closing axis (across its principal axis, turned by
@@ -246,10 +254,8 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     smoothed, kept = _peaks(height_mm, geo, params)
     if not kept:
         return Detection(smoothed, (), ())
-    px = geo.px_mm
     h, w = smoothed.shape
-    xw, yw, _ = _grid(geo, h, w)
-    win_px = params.window_mm / px
+    xw, yw, win_px = _pixel_frame(smoothed, geo, params)
 
     cands: list[Candidate] = []
     rejected: list[tuple[float, float, str]] = []
@@ -332,11 +338,9 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
     smoothed, kept = _peaks(height_mm, geo, params)
     if not kept:
         return Detection(smoothed, (), ())
-    px = geo.px_mm
     h, w = smoothed.shape
-    xw, yw, _ = _grid(geo, h, w)
-    win_px = params.window_mm / px
-    reach_px = max(win_px, SEGMENT_REACH_MM / px)
+    xw, yw, win_px = _pixel_frame(smoothed, geo, params)
+    reach_px = max(win_px, SEGMENT_REACH_MM / geo.px_mm)
 
     cands: list[Candidate] = []
     rejected: list[tuple[float, float, str]] = []
