@@ -221,6 +221,22 @@ def _pixel_frame(smoothed: np.ndarray, geo: ImageGeometry, params: GraspParams) 
     return xw, yw, params.window_mm / geo.px_mm
 
 
+def _segment(smoothed: np.ndarray, r: int, c: int, reach_px: float, win_px: float, band_mm: float):
+    """Step 3 of both pipeline versions around peak ``(r, c)``: ``((r0, r1, c0, c1), sub, seg,
+    win)`` — the crop of ``reach_px`` around the peak, the smoothed map there, the peak's segment
+    in it (connected pixels within ``band_mm`` below the peak and above the floor threshold) and
+    the grasp window (the segment's pixels within ``win_px`` of the peak)."""
+    h, w = smoothed.shape
+    top = smoothed[r, c]
+    r0, r1 = max(0, int(r - reach_px) - 1), min(h, int(r + reach_px) + 2)
+    c0, c1 = max(0, int(c - reach_px) - 1), min(w, int(c + reach_px) + 2)
+    sub = smoothed[r0:r1, c0:c1]
+    labels, _ = ndimage.label((sub >= float(top) - band_mm) & (sub > MIN_OBJECT_HEIGHT_MM))
+    seg = labels == labels[r - r0, c - c0]
+    d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
+    return (r0, r1, c0, c1), sub, seg, seg & (d2 <= win_px * win_px)
+
+
 def _window_axis(px_x: np.ndarray, px_y: np.ndarray, params: GraspParams) -> tuple[float, float, float] | None:
     """Step 4 of both pipeline versions, from the grasp window's pixel centres (mm, world):
     ``(cx, cy, yaw)`` — its centroid and the closing axis (across its principal axis, turned by
@@ -254,21 +270,14 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     smoothed, kept = _peaks(height_mm, geo, params)
     if not kept:
         return Detection(smoothed, (), ())
-    h, w = smoothed.shape
     xw, yw, win_px = _pixel_frame(smoothed, geo, params)
 
     cands: list[Candidate] = []
     rejected: list[tuple[float, float, str]] = []
     for r, c in kept:
         top = float(smoothed[r, c])
-        r0, r1 = max(0, int(r - win_px) - 1), min(h, int(r + win_px) + 2)
-        c0, c1 = max(0, int(c - win_px) - 1), min(w, int(c + win_px) + 2)
-        sub = smoothed[r0:r1, c0:c1]  # the band is only needed around the peak
-        sub_band = (sub >= top - params.band_mm) & (sub > MIN_OBJECT_HEIGHT_MM)
-        labels, _ = ndimage.label(sub_band)
-        lab = labels[r - r0, c - c0]
-        d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
-        win = (labels == lab) & (d2 <= win_px * win_px)
+        # the band is only needed around the peak
+        (r0, r1, c0, c1), sub, _, win = _segment(smoothed, r, c, win_px, win_px, params.band_mm)
         axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
         if axis is None:
             rejected.append((*geo.pixel_to_world(r, c), "window too small"))
@@ -338,7 +347,6 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
     smoothed, kept = _peaks(height_mm, geo, params)
     if not kept:
         return Detection(smoothed, (), ())
-    h, w = smoothed.shape
     xw, yw, win_px = _pixel_frame(smoothed, geo, params)
     reach_px = max(win_px, SEGMENT_REACH_MM / geo.px_mm)
 
@@ -346,13 +354,7 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
     rejected: list[tuple[float, float, str]] = []
     for r, c in kept:
         top = float(smoothed[r, c])
-        r0, r1 = max(0, int(r - reach_px) - 1), min(h, int(r + reach_px) + 2)
-        c0, c1 = max(0, int(c - reach_px) - 1), min(w, int(c + reach_px) + 2)
-        sub = smoothed[r0:r1, c0:c1]
-        labels, _ = ndimage.label((sub >= top - params.band_mm) & (sub > MIN_OBJECT_HEIGHT_MM))
-        seg = labels == labels[r - r0, c - c0]
-        d2 = (np.arange(r0, r1)[:, None] - r) ** 2 + (np.arange(c0, c1)[None, :] - c) ** 2
-        win = seg & (d2 <= win_px * win_px)
+        (r0, r1, c0, c1), sub, seg, win = _segment(smoothed, r, c, reach_px, win_px, params.band_mm)
         axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
         if axis is None:
             rejected.append((*geo.pixel_to_world(r, c), "window too small"))
