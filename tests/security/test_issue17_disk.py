@@ -38,7 +38,10 @@ def tmpfs(tmp_path: Path) -> Iterator[Path]:
     mnt.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mnt)], capture_output=True, text=True)
     if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()}); needs root")
+        why = f"cannot mount a tmpfs here ({r.stderr.strip()}); needs root"
+        if os.environ.get("CI"):  # CI runs as root: the real full-disk path must run there
+            pytest.fail(why)
+        pytest.skip(why)
     try:
         yield mnt
     finally:
