@@ -94,3 +94,24 @@ def control_get(session: Any, name: str, payload: bytes, timeout: float = 10.0) 
             out = json.loads(r.ok.payload.to_bytes())
             break
     return out, time.monotonic() - t0
+
+
+@contextlib.contextmanager
+def worker_under_attack(tmp: Path) -> Iterator[tuple[Any, Any]]:
+    """A dispatcher with one real `farm worker` (1 slot, trivial evaluator, joined) and a plain
+    Zenoh session with no credentials playing the attacker; yields ``(farm, attacker)``."""
+    from coordinator.dispatch import DispatchConfig
+    from shared.transport import TransportConfig, open_session
+    from tests.farm.test_dispatch import Farm
+
+    farm = Farm(tmp, DispatchConfig(max_attempts=1))
+    attacker = None
+    try:
+        farm.start_worker("w0", 1, "trivial")
+        farm.wait_joined("w0")
+        attacker = open_session(TransportConfig.client(farm.endpoint))
+        yield farm, attacker
+    finally:
+        if attacker is not None:
+            attacker.close()
+        farm.close()

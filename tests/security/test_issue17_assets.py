@@ -14,14 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from coordinator.dispatch import DispatchConfig
 from shared import keys
 from shared.errors import ProtocolError
 from shared.objects import ObjectSpec
 from shared.protocol import Job, decode
-from shared.transport import TransportConfig, open_session
-from tests.farm.test_dispatch import Farm
-from tests.security.attack import get_all, job_json
+from tests.security.attack import get_all, job_json, worker_under_attack
 from worker.assets import AssetCache
 
 pytestmark = pytest.mark.timeout(120)
@@ -31,12 +28,7 @@ SHA = hashlib.sha256(PAYLOAD).hexdigest()
 
 
 def test_mesh_format_traversal_writes_nothing_outside_the_cache(tmp_path: Path) -> None:
-    farm = Farm(tmp_path, DispatchConfig(max_attempts=1))
-    attacker = None
-    try:
-        farm.start_worker("w0", 1, "trivial")
-        farm.wait_joined("w0")
-        attacker = open_session(TransportConfig.client(farm.endpoint))
+    with worker_under_attack(tmp_path) as (farm, attacker):
         served: list[str] = []
 
         def serve(q: object) -> None:
@@ -59,10 +51,6 @@ def test_mesh_format_traversal_writes_nothing_outside_the_cache(tmp_path: Path) 
         assert b"mesh_format" in raw, raw[:300]
         assert served == []  # refused before fetching anything
         assert farm.procs["w0"].poll() is None  # and the worker is still up
-    finally:
-        if attacker is not None:
-            attacker.close()
-        farm.close()
 
 
 @pytest.mark.parametrize("fmt", ["obj/../../x", "../obj", "obj\x00", "OBJ", "exe", "", "obj.pth"])

@@ -11,25 +11,17 @@ from pathlib import Path
 import pytest
 
 from coordinator.demo import subprocess_env
-from coordinator.dispatch import DispatchConfig
 from shared import keys
 from shared.errors import MeshError, ProtocolError
 from shared.evaluation import MAX_REASON_CHARS
 from shared.protocol import JobRejected, JobResult, decode
-from shared.transport import TransportConfig, open_session
-from tests.farm.test_dispatch import Farm
-from tests.security.attack import farm_cmd, get_all, job_json
+from tests.security.attack import farm_cmd, get_all, job_json, worker_under_attack
 
 pytestmark = pytest.mark.timeout(180)
 
 
 def test_oversized_jobs_are_refused_and_the_worker_carries_on(tmp_path: Path) -> None:
-    farm = Farm(tmp_path, DispatchConfig(max_attempts=1))
-    attacker = None
-    try:
-        farm.start_worker("w0", 1, "trivial")
-        farm.wait_joined("w0")
-        attacker = open_session(TransportConfig.client(farm.endpoint))
+    with worker_under_attack(tmp_path) as (farm, attacker):
         body = job_json("ab" * 32, worker_time_limit_s=5)
         body["request"]["object_hash"] = None
         body["obj"] = None
@@ -47,10 +39,6 @@ def test_oversized_jobs_are_refused_and_the_worker_carries_on(tmp_path: Path) ->
         res = decode(replies[0][1], JobResult)
         assert res.outcome is not None and res.outcome.score is not None
         assert farm.procs["w0"].poll() is None
-    finally:
-        if attacker is not None:
-            attacker.close()
-        farm.close()
 
 
 def test_oversized_messages_are_refused_before_parsing() -> None:

@@ -26,8 +26,8 @@ log = logging.getLogger(__name__)
 #: Bumped whenever a change to the world, physics or pipeline shifts scores. It is stored with
 #: every result (episodic ``evaluator`` column), so results of two simulator versions are never
 #: mistaken for one another (scores of different versions must not be mixed).
-SIM_VERSION = 3
-EVALUATOR = f"pybullet/sim-v{SIM_VERSION}"
+#: the default version (``SimSettings.sim_version``); a request's settings pick the code path
+SIM_VERSION: int = SimSettings.model_fields["sim_version"].default
 
 
 def evaluator_name(settings: SimSettings) -> str:
