@@ -146,6 +146,9 @@ def test_malformed_and_invalid_results_are_rejected_while_others_carry_on(farm: 
         for j in jobs:
             farm.dispatcher.submit(j)
         farm.wait_for(lambda: rogue.handled >= len(SCRIPT) + 2, 30, "the rogue to play its script")
+        # its last act (a hand-back) is only played once the dispatcher has taken it in: leaving
+        # earlier races the reply (seen once on a loaded machine)
+        farm.wait_for(lambda: farm.dispatcher.stats().handed_back >= 1, 30, "the rogue's hand-back")
         rogue.leave()  # from now on only the real worker gets jobs
         farm.events_until(n_done(20), timeout=30)
         farm.drain_events(0.5)
