@@ -8,11 +8,11 @@ every attempt as exact hex floats, and the final pose of every heap object as he
 covers the physics). Record on the reference tree, then compare on the changed tree:
 
     cd /work/main && python /path/to/benchmarks/sim_perf_identity.py --record /tmp/ref.json [--quick]
-    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default|v3]
+    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default|v3|v4]
 
 The evaluations use ``SimSettings.legacy()`` (version 2's old default, which every recorded
 reference was made with) unless ``--settings default`` asks for version 2's later default
-``SimSettings(sim_version=2)`` or ``--settings v3`` for today's ``SimSettings()`` (version 3).
+``SimSettings(sim_version=2)``, ``--settings v3`` for version 3's ``SimSettings(sim_version=3)`` or ``--settings v4`` for today's ``SimSettings()`` (version 4).
 
 The script imports the simulator of the current working directory (``sys.path[0] = cwd``), so
 the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
@@ -102,11 +102,15 @@ def _v2_default(**overrides: object) -> SimSettings:
     return SimSettings(**{"sim_version": 2, **overrides})
 
 
+def _v3_default(**overrides: object) -> SimSettings:
+    return SimSettings(**{"sim_version": 3, **overrides})
+
+
 #: the settings an identity run uses: ``legacy`` (simulator version 2's old default, which the
 #: first references were made with; ``SimSettings.legacy()``), ``default`` (version 2's default
-#: since its cheaper physics: ``SimSettings(sim_version=2)``) or ``v3`` (today's ``SimSettings()``,
-#: simulator version 3)
-SETTINGS = {"legacy": SimSettings.legacy, "default": _v2_default, "v3": SimSettings}
+#: since its cheaper physics: ``SimSettings(sim_version=2)``), ``v3`` (version 3's default,
+#: ``SimSettings(sim_version=3)``) or ``v4`` (today's ``SimSettings()``, simulator version 4)
+SETTINGS = {"legacy": SimSettings.legacy, "default": _v2_default, "v3": _v3_default, "v4": SimSettings}
 
 
 def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "legacy") -> dict:
@@ -126,7 +130,10 @@ def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "lega
     frames: list[str] = []
     picks: list[list[str]] = []
     poses: list[list[str]] = []
-    orig_render, orig_close, orig_detect = W.BinWorld.render_height_mm, W.BinWorld.close, E.detect
+    orig_render, orig_close = W.BinWorld.render_height_mm, W.BinWorld.close
+    # the pipeline of the settings' version (older trees called ``E.detect`` by name)
+    pipelines = getattr(E, "PIPELINES", None)
+    orig_detect = pipelines[settings.sim_version] if pipelines else E.detect
 
     def render(self, *a, **k):
         out = orig_render(self, *a, **k)
@@ -147,12 +154,20 @@ def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "lega
         picks.append([] if c is None else _hex((c.x_mm, c.y_mm, c.yaw_rad, c.top_mm, c.grasp_mm, c.rank)))
         return det
 
-    W.BinWorld.render_height_mm, W.BinWorld.close, E.detect = render, close, detect
+    def patch(fn) -> None:
+        if pipelines:
+            pipelines[settings.sim_version] = fn
+        else:
+            E.detect = fn
+
+    W.BinWorld.render_height_mm, W.BinWorld.close = render, close
+    patch(detect)
     try:
         out = E.evaluate(EvalRequest(object_name=name, params=point(pidx), seed=seed, settings=settings),
                          C.get(name), mesh)
     finally:
-        W.BinWorld.render_height_mm, W.BinWorld.close, E.detect = orig_render, orig_close, orig_detect
+        W.BinWorld.render_height_mm, W.BinWorld.close = orig_render, orig_close
+        patch(orig_detect)
     d = out.model_dump(mode="json", exclude={"cpu_s", "wall_s"})
     for a in d["attempts"]:
         a.pop("wall_s")
@@ -161,8 +176,12 @@ def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "lega
 
 
 def compare(ref: dict, got: dict) -> str | None:
-    """The first difference between two fingerprints (None when identical)."""
+    """The first difference between two fingerprints (None when identical). A reference with no
+    picks at all was recorded before the script watched its version's pipeline (version 3's
+    first fixtures): its picks are not compared."""
     for key in ("outcome", "frames", "picks", "final_poses"):
+        if key == "picks" and not ref[key]:
+            continue
         if ref[key] != got[key]:
             if key == "frames":
                 i = next((i for i, (a, b) in enumerate(zip(ref[key], got[key])) if a != b), min(len(ref[key]), len(got[key])))

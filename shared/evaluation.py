@@ -57,9 +57,11 @@ class SimSettings(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     sim_version: int = Field(
-        3, ge=2, le=3,
-        description="simulator version: 3 (default) = the friction-limited grasp hold and the fitting, "
-        "centring grasp pipeline; 2 = the first simulator (its results stay readable and reproducible)")
+        4, ge=2, le=4,
+        description="simulator version: 4 (default) = version 3 with fingers that reach the bin's floor, "
+        "grasps centred on the object's centre of mass that the descent can reach, two grasp axes per "
+        "peak, and rotational slip; 3 = the friction-limited grasp hold and the fitting, centring grasp "
+        "pipeline; 2 = the first simulator (the results of every version stay readable and reproducible)")
     attempts: int = Field(15, ge=1, le=1000, description="grasp attempts per evaluation")
     n_instances: int = Field(10, ge=1, le=100, description="objects in the heap")
     dt: float = Field(1.0 / 120.0, gt=0, le=0.05, description="physics time step (s)")

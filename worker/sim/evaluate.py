@@ -18,7 +18,7 @@ from shared.evaluation import AttemptOutcome, AttemptStatus, EvalOutcome, EvalRe
 from shared.objects import ObjectSpec
 from worker.sim.assets import prepare_assets
 from worker.sim.grasp import execute_grasp
-from worker.sim.pipeline import Detection, GraspParams, detect, detect_v3
+from worker.sim.pipeline import Detection, GraspParams, detect, detect_v3, detect_v4
 from worker.sim.world import BinWorld, PhysicsBlowUp, TimeLimitReached
 
 log = logging.getLogger(__name__)
@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 #: mistaken for one another (scores of different versions must not be mixed).
 #: the default version (``SimSettings.sim_version``); a request's settings pick the code path
 SIM_VERSION: int = SimSettings.model_fields["sim_version"].default
+
+
+#: each simulator version's grasp-detection pipeline
+PIPELINES = {2: detect, 3: detect_v3, 4: detect_v4}
 
 
 def evaluator_name(settings: SimSettings) -> str:
@@ -97,14 +101,15 @@ class BinPickingSim:
         try:
             w.check_sanity()
             v3 = self.settings.sim_version >= 3
-            det = (detect_v3 if v3 else detect)(w.render_height_mm(), w.geometry, params)  # type: ignore[arg-type]
+            det = PIPELINES[self.settings.sim_version](w.render_height_mm(), w.geometry, params)  # type: ignore[arg-type]
             cand = det.best
             if cand is None:
                 why = "no peak in the search radius" if not det.rejected else f"{len(det.rejected)} peaks rejected ({det.rejected[0][2]})"
                 w.shake()
                 return done(AttemptStatus.NO_CANDIDATE, why)
             if v3:
-                res = execute_grasp(w, det.candidates, params.grip_force_n, w.friction_with_fingers())
+                res = execute_grasp(w, det.candidates, params.grip_force_n, w.friction_with_fingers(),
+                                    pivot=self.settings.sim_version >= 4)
             else:
                 res = w.execute_grasp(cand, params.grip_force_n)
             if res.status == "delivered" and res.body is not None:

@@ -42,8 +42,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from worker.sim.hold import SLIP_TIME_S, Squeeze, SqueezeMeter, load_ratio
-from worker.sim.pipeline import PAD_HALF_MM, Candidate
+from worker.sim.hold import SLIP_TIME_S, TORSION_ARM_M, Squeeze, SqueezeMeter, load_parts, load_ratio
+from worker.sim.pipeline import MIN_PAD_OVERLAP_MM, PAD_HALF_MM, Candidate
 
 from worker.sim.world import WALL_HEIGHT
 
@@ -53,7 +53,6 @@ if TYPE_CHECKING:
 DESCENT_SPEED = 0.25  # m/s
 CLEARANCE_ABOVE = 0.02  # m above the peak where the descent starts
 GUARD_PUSH_N = 8.0  # N of upward push on the gripper that stops the descent
-MIN_PAD_OVERLAP_MM = 5.0  # a descent stopped with the tips less than this below the peak is aborted
 MAX_TRIES = 3  # candidates of one image tried when descents are aborted
 CLOSE_SPEED = 0.4  # m/s per finger
 CLOSE_TIME = 0.2  # s: the longest close
@@ -76,11 +75,20 @@ FINGER_LOCK_FORCE = 50.0  # N: the fingers hold their place while the object is 
 
 
 class _Hold:
-    """The friction-limited hold of one object (see :mod:`worker.sim.hold`)."""
+    """The friction-limited hold of one object (see :mod:`worker.sim.hold`).
 
-    def __init__(self, world: BinWorld, body: int, squeeze: Squeeze, mu: float, axis: np.ndarray) -> None:
+    ``pivot`` (version 4): a torsion the pads cannot resist turns the object in the fingers
+    about the closing axis instead of dropping it (rotational slip: a rim-held ring or a
+    handle-held hammer swings until it hangs below the grasp), resisted by the friction torque
+    the limit surface leaves beside the tangential load; only a tangential overload drops it.
+    """
+
+    def __init__(self, world: BinWorld, body: int, squeeze: Squeeze, mu: float, axis: np.ndarray,
+                 pivot: bool = False) -> None:
         c = world.client
         self.world, self.body, self.squeeze, self.mu, self.axis = world, body, squeeze, mu, axis
+        self.pivot, self.pivoting = pivot, False
+        self._in_palm, self._in_obj = None, None
         palm_p, palm_q = c.getBasePositionAndOrientation(world.gripper)
         obj_p, obj_q = c.getBasePositionAndOrientation(body)
         point = [float(x) for x in squeeze.point]
@@ -95,6 +103,7 @@ class _Hold:
 
         self.cid = c.createConstraint(world.gripper, -1, body, -1, pybullet.JOINT_FIXED, [0, 0, 0],
                                       in_palm, in_obj, rel_q, [0, 0, 0, 1])
+        self._in_palm, self._in_obj = in_palm, in_obj
         c.changeConstraint(self.cid, maxForce=HOLD_MAX_FORCE)
         for link in (-1, 0, 1):
             c.setCollisionFilterPair(world.gripper, body, link, -1, 0)
@@ -111,7 +120,8 @@ class _Hold:
     def load(self) -> np.ndarray:
         """What the hold applies to the object this step: ``(6,)`` force (N) and moment (N m)
         about the grasp point, world frame (the constraint's reaction on the palm, negated)."""
-        return -np.asarray(self.world.client.getConstraintState(self.cid), float)
+        out = -np.asarray(self.world.client.getConstraintState(self.cid), float)
+        return out if len(out) == 6 else np.concatenate([out, np.zeros(3)])  # a point hold: a force only
 
     def check(self) -> bool:
         """After a step: True while the grasp holds. The load, averaged over the last
@@ -128,12 +138,60 @@ class _Hold:
         if len(self._window) < self._window.maxlen:
             return True
         mean = np.mean(self._window, axis=0)
-        r = load_ratio(mean[:3], mean[3:], self.squeeze, self.mu, self.axis)
+        if self.pivoting:
+            tangential, _ = load_parts(mean[:3], mean[3:], self.squeeze, self.mu, self.axis)
+            r = tangential
+        else:
+            r = load_ratio(mean[:3], mean[3:], self.squeeze, self.mu, self.axis)
+            if r > 1.0 and self.pivot:
+                tangential, _ = load_parts(mean[:3], mean[3:], self.squeeze, self.mu, self.axis)
+                if tangential <= 1.0:
+                    self._start_pivot()
+                    r = tangential
         self.worst = max(self.worst, r)
         if r > 1.0:
             self.release(open_fingers=True)
             self.slipped = True
+        elif self.pivoting:
+            self._turn(min(1.0, r))
         return not self.slipped
+
+    def _start_pivot(self) -> None:
+        """Swap the rigid hold for a point hold at the grasp point: from now on the object turns
+        about the closing axis under what the pads' friction torque cannot resist."""
+        import pybullet
+
+        c = self.world.client
+        c.removeConstraint(self.cid)
+        self.cid = c.createConstraint(self.world.gripper, -1, self.body, -1, pybullet.JOINT_POINT2POINT, [0, 0, 0],
+                                      self._in_palm, self._in_obj)
+        c.changeConstraint(self.cid, maxForce=HOLD_MAX_FORCE)
+        self._window.clear()
+        self.pivoting = True
+
+    def _turn(self, tangential: float) -> None:
+        """One step of rotational slip: the pads allow no turn but about the closing axis, and
+        brake that one with the friction torque the limit surface leaves beside the tangential
+        load (``mu N TORSION_ARM_M sqrt(1 - t^2)``), never past standstill."""
+        c = self.world.client
+        u = self.axis
+        lin, ang = c.getBaseVelocity(self.body)
+        w = float(np.asarray(ang) @ u)
+        brake = self.mu * self.squeeze.normal_n * TORSION_ARM_M * math.sqrt(max(0.0, 1.0 - tangential ** 2))
+        dw = brake * self.world.settings.dt / self._inertia_about(u)
+        w = math.copysign(max(0.0, abs(w) - dw), w)
+        c.resetBaseVelocity(self.body, lin, [float(v) for v in w * u])
+
+    def _inertia_about(self, u: np.ndarray) -> float:
+        """The object's moment of inertia about an axis of direction ``u`` (world) through its
+        centre of mass (kg m^2)."""
+        c = self.world.client
+        info = c.getDynamicsInfo(self.body, -1)
+        diag, frame_q = np.asarray(info[2], float), info[4]
+        _, q = c.getBasePositionAndOrientation(self.body)
+        _, q_in = c.multiplyTransforms([0, 0, 0], q, [0, 0, 0], frame_q)
+        axes = np.asarray(c.getMatrixFromQuaternion(q_in), float).reshape(3, 3)  # columns: principal axes
+        return max(float(diag @ (axes.T @ u) ** 2), 1e-9)
 
     def risen(self) -> float:
         return self.world.client.getBasePositionAndOrientation(self.body)[0][2] - self.z0
@@ -259,10 +317,13 @@ def _drive(world: BinWorld, pos: list[float], orn, vel: list[float]) -> None:
 
 
 def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: float, mu: float, *,
-                  lift_accel: float = LIFT_ACCEL, transport_accel: float = TRANSPORT_ACCEL) -> GraspResult:
+                  lift_accel: float = LIFT_ACCEL, transport_accel: float = TRANSPORT_ACCEL,
+                  pivot: bool = False) -> GraspResult:
     """One grasp with the best of ``candidates`` that the descent reaches (module docstring).
 
-    ``force_n``: the fingers' squeeze (p2); ``mu``: the finger-object friction coefficient.
+    ``force_n``: the fingers' squeeze (p2); ``mu``: the finger-object friction coefficient;
+    ``pivot``: a torsion overload turns the object in the fingers instead of dropping it
+    (version 4; :class:`_Hold`).
     """
     from worker.sim.world import GraspResult
 
@@ -289,7 +350,7 @@ def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: flo
     if isinstance(closed, str):
         return GraspResult("missed", closed + (" (descent stopped by the force guard)" if guard else ""), None, sim_t())
     body, squeeze = closed
-    hold = _Hold(world, body, squeeze, mu, axis)
+    hold = _Hold(world, body, squeeze, mu, axis, pivot=pivot)
     # the arm carries on from where the palm is now (the contacts may have tilted it slightly)
     base, orn = (list(map(float, v)) for v in c.getBasePositionAndOrientation(world.gripper))
     world.end_isolation()

@@ -134,11 +134,17 @@ def load_ratio(force_on_object, moment_on_object, squeeze: Squeeze, mu: float, a
     against ``mu N TORSION_ARM_M``; moments about the other axes are carried by the pads'
     pressure distribution.
     """
+    return math.hypot(*load_parts(force_on_object, moment_on_object, squeeze, mu, axis))
+
+
+def load_parts(force_on_object, moment_on_object, squeeze: Squeeze, mu: float, axis) -> tuple[float, float]:
+    """:func:`load_ratio`'s two parts: the tangential load over ``mu N`` and the torsion over
+    ``mu N TORSION_ARM_M`` (signed: + about ``axis``); ``(inf, inf)`` without a squeeze."""
     u = np.asarray(axis, float)
     cap = mu * squeeze.normal_n
     if cap <= 0.0:
-        return math.inf
+        return math.inf, math.inf
     fric = np.asarray(force_on_object, float) - squeeze.net_force
     tangential = fric - float(fric @ u) * u
     torsion = float((np.asarray(moment_on_object, float) - squeeze.net_moment) @ u)
-    return math.hypot(float(np.linalg.norm(tangential)) / cap, torsion / (cap * TORSION_ARM_M))
+    return float(np.linalg.norm(tangential)) / cap, torsion / (cap * TORSION_ARM_M)

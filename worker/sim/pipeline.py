@@ -47,6 +47,9 @@ PAD_HALF_MM = 10.0
 MIN_OBJECT_HEIGHT_MM = 4.0
 #: at most this many peaks are examined per image
 MAX_PEAKS = 12
+#: a descent stopped with the finger tips less than this below the object's top cannot grip it:
+#: version 3's and 4's controller aborts it, version 4's pipeline does not propose it (mm)
+MIN_PAD_OVERLAP_MM = 5.0
 #: version 3: the widest the fingers open (mm; the gripper's joint limit, 2 x 52 mm)
 MAX_OPENING_MM = 104.0
 #: version 3: the fingers open at least this much wider than the object's cross-section at the
@@ -326,6 +329,28 @@ def _cross_section(smoothed: np.ndarray, geo: ImageGeometry, cx: float, cy: floa
     return out[0], out[1]
 
 
+def _fit(height_mm: np.ndarray, geo: ImageGeometry, cx: float, cy: float, yaw: float,
+         section: tuple[float, float], least_opening: float, limit: float) -> tuple[float, float, float, float, float] | str:
+    """Steps 5-6 of versions 3 and 4 for a grasp at ``(cx, cy)`` closing along ``yaw`` on a
+    cross-section ``(minus, plus)``: centre the fingers on it, open them to
+    ``max(least_opening, width + FIT_MARGIN_MM)`` and check the raw surface under both finger
+    footprints against ``limit`` (mm). ``(cx, cy, width, opening, clearance)`` or why not."""
+    minus, plus = section
+    width = minus + plus
+    if not math.isfinite(width) or width + FIT_MARGIN_MM > MAX_OPENING_MM:
+        return (f"too wide for the gripper at the grasp height ({width:.0f} mm + "
+                f"{FIT_MARGIN_MM:.0f} mm margin > {MAX_OPENING_MM:.0f} mm)")
+    shift = (plus - minus) / 2.0  # centre the fingers on the cross-section
+    cx, cy = cx + shift * math.cos(yaw), cy + shift * math.sin(yaw)
+    opening = max(least_opening, width + FIT_MARGIN_MM)
+    off = opening / 2.0 + FINGER_THICKNESS_MM / 2.0
+    foot = max(_finger_footprint_max(height_mm, geo, cx, cy, yaw, off),
+               _finger_footprint_max(height_mm, geo, cx, cy, yaw, -off))
+    if foot > limit:
+        return f"finger collision ({foot:.0f} mm > {limit:.0f} mm)"
+    return cx, cy, width, opening, limit - foot
+
+
 def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
     """Simulator version 3's pipeline: steps 1-4 as :func:`detect` (smooth with ``p9``; peaks in
     windows of ``p6`` within ``p7``; segment within ``p5`` below the peak; the grasp window's
@@ -379,26 +404,130 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
         if section is None:
             rejected.append((cx, cy, f"no surface above the finger tips ({tip:.0f} mm) at the grasp centre"))
             continue
-        minus, plus = section
-        width = minus + plus
-        if not math.isfinite(width) or width + FIT_MARGIN_MM > MAX_OPENING_MM:
-            rejected.append((cx, cy, f"too wide for the gripper at the grasp height ({width:.0f} mm + "
-                             f"{FIT_MARGIN_MM:.0f} mm margin > {MAX_OPENING_MM:.0f} mm)"))
+        fit = _fit(height_mm, geo, cx, cy, yaw, section, params.opening_mm, tip + params.collision_tol_mm)
+        if isinstance(fit, str):
+            rejected.append((cx, cy, fit))
             continue
-        shift = (plus - minus) / 2.0  # centre the fingers on the cross-section
-        cx, cy = cx + shift * math.cos(yaw), cy + shift * math.sin(yaw)
-        opening = max(params.opening_mm, width + FIT_MARGIN_MM)
-        limit = tip + params.collision_tol_mm
-        off = opening / 2.0 + FINGER_THICKNESS_MM / 2.0
-        foot = max(_finger_footprint_max(height_mm, geo, cx, cy, yaw, off),
-                   _finger_footprint_max(height_mm, geo, cx, cy, yaw, -off))
-        if foot > limit:
-            rejected.append((cx, cy, f"finger collision ({foot:.0f} mm > {limit:.0f} mm)"))
-            continue
-        clearance = limit - foot
+        cx, cy, width, opening, clearance = fit
         flat = float(sub[win].std())
         off_centre = math.hypot(cx - gx, cy - gy)
         rank = top + 0.5 * min(clearance, 20.0) - flat - CENTRE_WEIGHT * off_centre
         cands.append(Candidate(cx, cy, yaw, top, grasp, opening, clearance, flat, rank, (r, c), width))
+    cands.sort(key=lambda k: (-k.rank, k.peak_rc))
+    return Detection(smoothed, tuple(cands), tuple(rejected))
+
+
+#: version 4: the Gaussian (pixels) of the map the grasp's heights and cross-sections are read
+#: from: enough to quiet the depth noise, too little to round off a small part
+LIGHT_SIGMA_PX = 1.0
+#: version 4: rank penalty of a grasp along the window's principal axis (the second choice)
+ALT_AXIS_PENALTY = 1.0
+#: version 4: rank penalty per mm of the cross-section the fingers close on: the narrower of two
+#: grasps is the likelier to hold one object (not two touching ones) and to stay antipodal
+WIDTH_WEIGHT = 0.1
+
+
+def _outer_section(light: np.ndarray, geo: ImageGeometry, cx: float, cy: float, yaw: float, level_mm: float,
+                   seg: np.ndarray, origin: tuple[int, int]) -> tuple[float, float] | None:
+    """The object's outer extent along the closing axis through ``(cx, cy)`` when there is no
+    surface at the centre itself (a ring, a nut, a bent part): from the outermost points of the
+    line that lie in the peak's segment ``seg`` (a crop of the image at ``origin``), outwards
+    while the surface stays above ``level_mm``; ``(minus_mm, plus_mm)`` from the centre, or None
+    when the line meets the segment on one side only."""
+    ux, uy = math.cos(yaw), math.sin(yaw)
+    step = 0.5 * geo.px_mm
+    s = np.arange(-(MAX_OPENING_MM / 2.0 + FINGER_THICKNESS_MM), MAX_OPENING_MM / 2.0 + FINGER_THICKNESS_MM, step)
+    r, c = geo.world_to_pixel(cx + ux * s, cy + uy * s)
+    ri, ci = np.rint(r).astype(np.int64), np.rint(c).astype(np.int64)
+    h, w = light.shape
+    inside = (ri >= 0) & (ri < h) & (ci >= 0) & (ci < w)
+    z = np.full(len(s), math.inf)
+    z[inside] = light[ri[inside], ci[inside]]
+    sr, sc = ri - origin[0], ci - origin[1]
+    in_crop = inside & (sr >= 0) & (sr < seg.shape[0]) & (sc >= 0) & (sc < seg.shape[1])
+    on_seg = np.zeros(len(s), bool)
+    on_seg[in_crop] = seg[sr[in_crop], sc[in_crop]]
+    hits = np.flatnonzero(on_seg & (z > level_mm))
+    if len(hits) == 0 or s[hits[0]] >= 0 or s[hits[-1]] <= 0:
+        return None
+    lo, hi = hits[0], hits[-1]
+    while lo > 0 and z[lo - 1] > level_mm:
+        lo -= 1
+    while hi < len(s) - 1 and z[hi + 1] > level_mm:
+        hi += 1
+    if lo == 0 or hi == len(s) - 1:
+        return math.inf, math.inf
+    return float(-s[lo]), float(s[hi])
+
+
+def detect_v4(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> Detection:
+    """Simulator version 4's pipeline: steps 1-4 as :func:`detect` (smooth with ``p9``; peaks in
+    windows of ``p6`` within ``p7``; segment within ``p5`` below the peak; the grasp window's
+    centroid and principal axis, the closing axis turned by ``p1``), then for each peak up to two
+    grasps that fit, one closing across the window's principal axis and one along it:
+
+    5. heights come from the map lightly smoothed (``LIGHT_SIGMA_PX``), so that ``p9`` shapes
+       what is found but not how high the object is: the top is the window's highest point, the
+       finger pads' centre goes ``p4`` below it, the tips ``PAD_HALF_MM`` lower (at least 2 mm
+       above the floor);
+    6. the grasp is centred on the object's **centre of mass as seen from above**: the
+       height-weighted centroid of the peak's segment (a solid object lying on the heap weighs
+       where it is thick: a hammer's head, not its handle), where the surface there rises above
+       the tips; else on the window's centroid; else (a ring's or a nut's hole) across the
+       segment's outer faces (:func:`_outer_section`); the fingers are centred on the
+       cross-section at the tips' height and open to ``max(p3, width + FIT_MARGIN_MM)``; more
+       than ``MAX_OPENING_MM`` is "too wide";
+    7. rejected when the raw surface under either finger footprint rises above the tips + ``p8``,
+       or above the object's top - ``MIN_PAD_OVERLAP_MM``: there the descent would stop too high
+       to grip (the controller aborts such a descent);
+    8. rank as version 3 (peak height + 0.5 x clearance capped at 20 mm - window roughness -
+       ``CENTRE_WEIGHT`` x the distance to the centre estimate) - ``WIDTH_WEIGHT`` x the width
+       the fingers close on - ``ALT_AXIS_PENALTY`` for the grasp along the principal axis.
+    """
+    smoothed, kept = _peaks(height_mm, geo, params)
+    if not kept:
+        return Detection(smoothed, (), ())
+    xw, yw, win_px = _pixel_frame(smoothed, geo, params)
+    reach_px = max(win_px, SEGMENT_REACH_MM / geo.px_mm)
+    light = ndimage.gaussian_filter(height_mm, sigma=LIGHT_SIGMA_PX, mode="nearest")
+    cands: list[Candidate] = []
+    rejected: list[tuple[float, float, str]] = []
+    for r, c in kept:
+        (r0, r1, c0, c1), sub, seg, win = _segment(smoothed, r, c, reach_px, win_px, params.band_mm)
+        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
+        if axis is None:
+            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
+            continue
+        wx, wy, yaw0 = axis
+        lsub = light[r0:r1, c0:c1]
+        top = float(lsub[win].max())
+        grasp = top - params.depth_mm
+        tip = max(grasp - PAD_HALF_MM, 2.0)
+        wts = np.maximum(lsub[seg], 0.0)
+        gx = float((xw[r0:r1, c0:c1][seg] * wts).sum() / wts.sum())
+        gy = float((yw[r0:r1, c0:c1][seg] * wts).sum() / wts.sum())
+        for k, yaw in enumerate((yaw0, (yaw0 + math.pi) % math.pi - math.pi / 2.0)):
+            cx, cy = gx, gy
+            section = _cross_section(light, geo, cx, cy, yaw, tip + EDGE_TOL_MM)
+            if section is None:
+                cx, cy = wx, wy
+                section = _cross_section(light, geo, cx, cy, yaw, tip + EDGE_TOL_MM)
+            if section is None:  # a hole or a bend at the centre: close on the outer faces
+                section = _outer_section(light, geo, gx, gy, yaw, tip + EDGE_TOL_MM, seg, (r0, c0))
+                cx, cy = gx, gy
+            if section is None:
+                rejected.append((cx, cy, f"no surface above the finger tips ({tip:.0f} mm) at the grasp centre"))
+                continue
+            fit = _fit(height_mm, geo, cx, cy, yaw, section, params.opening_mm,
+                       min(tip + params.collision_tol_mm, top - MIN_PAD_OVERLAP_MM))
+            if isinstance(fit, str):
+                rejected.append((cx, cy, fit))
+                continue
+            cx, cy, width, opening, clearance = fit
+            flat = float(sub[win].std())
+            off_centre = math.hypot(cx - gx, cy - gy)
+            rank = (top + 0.5 * min(clearance, 20.0) - flat - CENTRE_WEIGHT * off_centre - WIDTH_WEIGHT * width
+                    - k * ALT_AXIS_PENALTY)
+            cands.append(Candidate(cx, cy, yaw, top, grasp, opening, clearance, flat, rank, (r, c), width))
     cands.sort(key=lambda k: (-k.rank, k.peak_rc))
     return Detection(smoothed, tuple(cands), tuple(rejected))

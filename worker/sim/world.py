@@ -45,6 +45,10 @@ WORLD_RADIUS = 3.0
 MAX_SPEED = 30.0
 #: gripper geometry (m)
 FINGER_LEN = 0.08
+#: version 4's fingers: long enough that the palm stays above the bin's walls with the tips on its
+#: floor (the 80 mm fingers put the 140 mm palm below the wall tops, so it hit a wall on every
+#: grasp within 70 mm of one)
+FINGER_LEN_V4 = 0.15
 PALM_HALF = (0.07, 0.02, 0.01)
 MAX_HALF_OPENING = 0.052
 FINGER_FRICTION = 1.0
@@ -267,13 +271,13 @@ class BinWorld:
         ft, fw = FINGER_THICKNESS_MM / 2000.0, FINGER_WIDTH_MM / 2000.0
         palm_col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=list(PALM_HALF))
         palm_vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=list(PALM_HALF), rgbaColor=[0.2, 0.2, 0.8, 1])
-        fhalf = [ft, fw, FINGER_LEN / 2]
+        fhalf = [ft, fw, self.finger_len / 2]
         f_col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=fhalf)
         f_vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=fhalf, rgbaColor=[0.1, 0.1, 0.6, 1])
         # finger link frames sit at the joint; the box centre is offset so that joint value q is
         # the distance of the inner finger face from the gripper axis. Base frame: palm centre;
-        # finger tips are at z = -(PALM_HALF[2] + FINGER_LEN) in the base frame.
-        zc = -(PALM_HALF[2] + FINGER_LEN / 2)
+        # finger tips are at z = -(PALM_HALF[2] + finger_len) in the base frame.
+        zc = -(PALM_HALF[2] + self.finger_len / 2)
         self.gripper = c.createMultiBody(
             baseMass=0.6,
             baseCollisionShapeIndex=palm_col,
@@ -532,10 +536,14 @@ class BinWorld:
         frictions (and caps the product at 10)."""
         return min(FINGER_FRICTION * self.spec.friction, 10.0)
 
-    @staticmethod
-    def tip_offset() -> float:
+    @property
+    def finger_len(self) -> float:
+        """The fingers' length (m): :data:`FINGER_LEN_V4` from simulator version 4 on."""
+        return FINGER_LEN_V4 if self.settings.sim_version >= 4 else FINGER_LEN
+
+    def tip_offset(self) -> float:
         """Height of the gripper base (palm centre) above its finger tips (m)."""
-        return PALM_HALF[2] + FINGER_LEN
+        return PALM_HALF[2] + self.finger_len
 
     def park(self) -> None:
         self.teleport(list(PARK), [0, 0, 0, 1])
@@ -575,7 +583,7 @@ class BinWorld:
         c = self.client
         steps0 = self.clock.steps
         orn = list(c.getQuaternionFromEuler([0, 0, cand.yaw_rad]))
-        tip_off = PALM_HALF[2] + FINGER_LEN  # base z - tip z
+        tip_off = self.tip_offset()  # base z - tip z
         x, y = cand.x_mm / 1000.0, cand.y_mm / 1000.0
         z_top = cand.top_mm / 1000.0 + CLEARANCE_ABOVE + tip_off
         z_goal = max(cand.grasp_mm - PAD_HALF_MM, 2.0) / 1000.0 + tip_off
