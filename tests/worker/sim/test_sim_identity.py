@@ -38,7 +38,7 @@ IDENTITY = HERE / "data" / "identity"
 #: per fixture kind: the commit whose simulator is the code of record, and the commit whose
 #: identity script records it (the script came after 7cd1870; its first version fits that tree)
 REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7"), "v3": ("568b747", "568b747"),
-             "v4": ("V4CODE", "V4CODE")}
+             "v4": ("3eecf9a", "3eecf9a")}
 #: the ``--settings`` of the identity script that records each kind
 SETTINGS_FLAG = {"legacy": "", "default": " --settings default", "v3": " --settings v3", "v4": " --settings v4"}
 
