@@ -122,7 +122,7 @@ def main() -> None:  # noqa: C901
     ap.add_argument("--report-only", action="store_true", help="summarise what OUT.jsonl holds, run nothing")
     ap.add_argument("--legacy", action="store_true",
                     help="the old default settings (SimSettings.legacy()) instead of today's SimSettings()")
-    ap.add_argument("--sim-version", type=int, default=None, help="simulator version (default: today's, 3)")
+    ap.add_argument("--sim-version", type=int, default=None, help="simulator version (default: today's, 4)")
     ap.add_argument("--heldout", action="store_true",
                     help="also the held-out everyday parts (benchmarks/everyday_parts.py), reported as their own group")
     ap.add_argument("--retest", action="store_true",

@@ -6,10 +6,10 @@ steps versus rendering + pipeline. Target: median <= 0.8 s CPU.
 
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 [--objects box_large pipe_long ...]
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 --settings legacy     # the old default
-    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # version 2 vs 3, paired
+    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # version 2 vs today's (4), paired
     nice -n 10 python benchmarks/sim_perf.py --sim '{"resettle_max_s": 0.6}'  # explicit settings
 
-``--settings default`` (the default) measures ``SimSettings()`` (simulator version 3), ``v2``
+``--settings default`` (the default) measures ``SimSettings()`` (simulator version 4), ``v2``
 version 2's default ``SimSettings(sim_version=2)``, ``legacy`` version 2's old default
 ``SimSettings.legacy()``; ``--sim JSON`` overrides fields of any. ``--paired`` runs v2 and default, in
 one process, alternating evaluation by evaluation (same object, same seed; the order flips every
@@ -47,11 +47,11 @@ def main() -> None:  # noqa: C901
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--objects", nargs="*", default=None)
     ap.add_argument("--settings", choices=["default", "v2", "legacy"], default="default",
-                    help="default: SimSettings() (simulator version 3); v2: SimSettings(sim_version=2), version 2's "
+                    help="default: SimSettings() (simulator version 4); v2: SimSettings(sim_version=2), version 2's "
                     "default; legacy: version 2's old default SimSettings.legacy()")
     ap.add_argument("--sim", default="{}", help="JSON object of SimSettings fields that override --settings")
     ap.add_argument("--paired", action="store_true",
-                    help="measure v2 and default (version 3) alternately, paired")
+                    help="measure v2 and default (version 4) alternately, paired")
     ap.add_argument("--out", default=None, help="also write the markdown table(s) here")
     args = ap.parse_args()
 
