@@ -28,6 +28,12 @@ Failure handling:
   or stuck worker whose transport is still up); its slot stays blocked until its get ends, and a
   reply arriving meanwhile is rejected as superseded;
 - a get that ends without a valid reply (no queryable, timeout, malformed/invalid reply) fails;
+  when it ended with no reply at all from a worker still there, the dispatcher first asks the
+  worker's fate queryable (``keys.slot_fate``, the same Job, the slot stays blocked meanwhile): a
+  worker that killed the slot at the job's time limit (an evaluator holding the GIL starves the
+  slot's own watchdog) answers with the job's TIMEOUT result, which is applied like any reply
+  (one TIMEOUT evaluation, not an attempt redone up to ``max_attempts``: issue 17, finding 10);
+  no answer within ``fate_timeout_s`` (a crashed slot, an older worker): the attempt fails;
 - a failed attempt is re-dispatched as attempt ``n + 1`` (a :class:`JobFailed` with
   ``poisoned=False`` reports it) until ``DispatchConfig.max_attempts`` failures, then
   :class:`JobFailed` with ``poisoned=True`` and the job is dropped;
@@ -183,10 +189,14 @@ class DispatchConfig:
     finished_memory: int = 100_000
     #: most slots of all workers together; a worker whose join would pass it is ignored (logged)
     max_total_slots: int = 16_384
+    #: how long the fate question after a get with no reply waits for the worker's answer
+    fate_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
         if self.max_attempts < 1:
             raise FarmError("DispatchConfig.max_attempts must be >= 1")
+        if self.fate_timeout_s <= 0:
+            raise FarmError("DispatchConfig.fate_timeout_s must be > 0 seconds")
         if self.late_reply_grace_s < 0 or self.handback_backoff_s < 0 or self.suspect_backoff_s < 0:
             raise FarmError("DispatchConfig grace/backoff must be >= 0 seconds")
 
@@ -230,6 +240,7 @@ class _Slot:
     valid_reply: bool = False
     reject_reason: str | None = None
     backoff_until: float = 0.0
+    fate: bool = False  # the get ended with no reply: the worker's fate queryable was asked
 
 
 @dataclass
@@ -276,6 +287,7 @@ class Dispatcher:
         self._n_free = 0
         self._backoff: list[tuple[float, str, int, int]] = []  # (until, worker_id, gen, slot)
         self._leases: list[tuple[float, str, int]] = []  # (deadline, job_id, attempt)
+        self._fates: list[tuple[str, int, int, str, int]] = []  # fate questions to send (see _on_ended)
         self._finished: OrderedDict[str, tuple[str, int]] = OrderedDict()  # job_id -> (how, last attempt)
         self._gen = itertools.count(1)
         self._seq = itertools.count()
@@ -382,8 +394,8 @@ class Dispatcher:
             self._drain()
             if pair:
                 self._pump()
-            elif self._n_queued > 0 and self._free:
-                self._wake.set()  # jobs to pair: the dispatch thread sends them
+            elif (self._n_queued > 0 and self._free) or self._fates:
+                self._wake.set()  # jobs to pair / fates to ask: the dispatch thread sends them
         except Exception:  # a bug must not break the caller (a Zenoh callback, the service)
             log.exception("dispatcher: error handling %s", item[0])
         finally:
@@ -663,7 +675,16 @@ class Dispatcher:
     def _on_ended(self, worker_id: str, gen: int, slot: int, job_id: str, attempt: int) -> None:
         s = self._slot(worker_id, gen, slot)
         reason = "no reply (worker gone, or the get timed out)"
+        if s is not None and s.job == (job_id, attempt) and not (s.valid_reply or s.reject_reason or s.fate):
+            job = self._jobs.get(job_id)
+            if job is not None and job.attempt == attempt and job.state is _State.INFLIGHT:
+                # no reply at all: ask the worker what became of it before failing the attempt
+                # (sent by the thread that pairs jobs, never from a Zenoh callback)
+                s.fate = True
+                self._fates.append((worker_id, gen, slot, job_id, attempt))
+                return
         if s is not None and s.job == (job_id, attempt):
+            s.fate = False
             if s.reject_reason:
                 reason = f"invalid reply ({s.reject_reason})"
             elif not s.valid_reply:
@@ -759,7 +780,31 @@ class Dispatcher:
             log.warning("dispatch %s", "paused: queued jobs are held" if paused else "resumed")
             self._wake.set()
 
+    def _send_fates(self) -> None:
+        """Ask the fate queryable of each slot whose get ended with no reply (see _on_ended); its
+        reply and end come back as the job's own ("reply" / "ended" of the same attempt)."""
+        fates, self._fates = self._fates, []
+        for worker_id, gen, slot, job_id, attempt in fates:
+            job = self._jobs.get(job_id)
+            if job is None or job.attempt != attempt or job.state is not _State.INFLIGHT:
+                self._pending.append(("ended", worker_id, gen, slot, job_id, attempt))
+                continue
+            try:
+                self.session.get(
+                    keys.slot_fate(worker_id, slot),
+                    self._make_handler(worker_id, gen, slot, job_id, attempt),
+                    payload=self._job_message(job).encode(),
+                    timeout=self.config.fate_timeout_s,
+                )
+            except Exception as e:  # session closed, ...: the attempt fails as it would have
+                log.error("fate query to %s slot %d failed: %s", worker_id, slot, e)
+                self._pending.append(("ended", worker_id, gen, slot, job_id, attempt))
+        if self._pending:
+            self._wake.set()
+
     def _pump(self) -> None:
+        if self._fates:
+            self._send_fates()
         if self.paused:
             return
         while self._n_queued > 0 and self._free:
@@ -774,6 +819,21 @@ class Dispatcher:
                 return
             self._send(job, *ws)
 
+    @staticmethod
+    def _job_message(job: _Job) -> Job:
+        """The wire Job of ``job``'s current attempt."""
+        spec = job.spec
+        return Job(
+            campaign_id=spec.campaign_id,
+            run_id=spec.run_id,
+            iteration=spec.iteration,
+            job_id=spec.job_id,
+            attempt_id=job.attempt,
+            request=spec.request,
+            obj=spec.obj,
+            deadline_s=spec.timeout_s,
+        )
+
     def _send(self, job: _Job, w: _Worker, s: _Slot) -> None:
         spec = job.spec
         job.attempt += 1
@@ -784,16 +844,8 @@ class Dispatcher:
         s.get_open = True
         s.valid_reply = False
         s.reject_reason = None
-        msg = Job(
-            campaign_id=spec.campaign_id,
-            run_id=spec.run_id,
-            iteration=spec.iteration,
-            job_id=spec.job_id,
-            attempt_id=job.attempt,
-            request=spec.request,
-            obj=spec.obj,
-            deadline_s=spec.timeout_s,
-        )
+        s.fate = False
+        msg = self._job_message(job)
         deadline = time.monotonic() + spec.timeout_s
         heapq.heappush(self._leases, (deadline, spec.job_id, job.attempt))
         self._stats["dispatched"] += 1

@@ -251,6 +251,13 @@ class RunMachine:
     def run_id(self) -> str:
         return self.spec.run_id
 
+    @property
+    def iterations(self) -> int:
+        """Iterations of the budget with an evaluation recorded: what ``farm status`` counts
+        against ``budget.total`` (``told`` also counts the failed evaluations of re-proposed
+        iterations, so it can pass the budget: the "61/60" of issue 17, finding 10)."""
+        return len(self.recorded)
+
     # -- queries the scheduler uses -------------------------------------------------------
     @property
     def wants_ask(self) -> bool:

@@ -3,6 +3,7 @@
 Layout (``v1`` is the protocol generation; see docs/protocol.md)::
 
     bofarm/v1/worker/{worker_id}/slot/{i}/job          queryable of one worker slot (a job = a get)
+    bofarm/v1/worker/{worker_id}/slot/{i}/fate         the worker's answer for a job whose get got no reply
     bofarm/v1/liveliness/worker/{worker_id}/slots/{n}  liveliness token of a worker with n slots
     bofarm/v1/asset/{sha256}                           queryable of the coordinator's AssetServer
     bofarm/v1/control/{submit,cancel,status,list,query} the coordinator's control queryables
@@ -70,6 +71,29 @@ def parse_slot_job(key: str) -> tuple[str, int]:
     except ValueError:
         raise ProtocolError(f"{key!r}: slot {parts[5]!r} is not an integer") from None
     return check_id(parts[3]), slot
+
+
+def slot_fate(worker_id: str, slot: int) -> str:
+    """Key of the worker's *fate* queryable for slot ``slot``: after a job's get ended without a
+    reply, the coordinator asks here (payload: the same :class:`~shared.protocol.Job`) whether the
+    worker's parent process ended the evaluation itself; the reply is then the job's
+    :class:`~shared.protocol.JobResult` (a TIMEOUT: issue 17, finding 10)."""
+    if not isinstance(slot, int) or slot < 0:
+        raise ProtocolError(f"slot {slot!r} must be a non-negative integer")
+    return f"{PREFIX}/worker/{check_id(worker_id)}/slot/{slot}/fate"
+
+
+def worker_slot_fates(worker_id: str) -> str:
+    """Key expression matching :func:`slot_fate` of every slot of ``worker_id``."""
+    return f"{PREFIX}/worker/{check_id(worker_id)}/slot/*/fate"
+
+
+def parse_slot_fate(key: str) -> tuple[str, int]:
+    """``(worker_id, slot)`` of a :func:`slot_fate` key."""
+    parts = str(key).split("/")
+    if len(parts) != 7 or parts[6] != "fate":
+        raise ProtocolError(f"{key!r} is not a slot fate key ({PREFIX}/worker/ID/slot/N/fate)")
+    return parse_slot_job("/".join(parts[:6] + ["job"]))
 
 
 # --- liveliness -----------------------------------------------------------------------------

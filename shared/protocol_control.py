@@ -76,9 +76,9 @@ class RunInfo(BaseModel):
     object_name: str
     condition: str
     run_index: int
-    state: str  # RunState value
+    state: str  # RunState value, or "storing": finished, its final status not yet in the memory
     phase: str | None  # BO phase (initial/infill/final/done/aborted) or None before it starts
-    iteration: int  # evaluations told so far
+    iteration: int  # iterations of the budget recorded in the memory (a re-proposed one counts once)
     total: int  # evaluations the budget plans
     pending: int  # evaluations in flight
     best: float | None  # best observed score so far
@@ -92,12 +92,12 @@ class CampaignInfo(BaseModel):
 
     campaign_id: str
     name: str
-    state: str  # queued / running / done / cancelled / failed
+    state: str  # queued / running / storing (done, not yet in the memory) / done / cancelled / failed
     priority: int
     created_at: float  # seconds since the epoch
     n_runs: int
     n_done: int
-    evaluations: int
+    evaluations: int  # iterations recorded in the memory, over all runs (re-proposals count once)
     planned_evaluations: int
     runs: list[RunInfo] = Field(default_factory=list)
 

@@ -15,7 +15,12 @@ one of another protocol version stops the worker with the refusal), a *fallback*
 the job back), and the worker's liveliness token (``keys.worker_liveliness``), declared only
 after every slot has declared its queryable. It supervises the slots: a dead slot process is
 restarted; a slot still busy past its job's time limit (plus :data:`BACKSTOP_S`) is killed
-(the slot's own watchdog should have replied TIMEOUT first). Slots share the content-addressed
+(the slot's own watchdog should have replied TIMEOUT first: an evaluator that holds the GIL starves
+it). The killed job's get then ends without a reply, and the coordinator asks the parent's *fate*
+queryable (``keys.slot_fate``, with the same Job): the parent answers with the job's TIMEOUT
+result, so such a hang is one TIMEOUT evaluation, not a failed attempt redone (issue 17,
+finding 10). Each slot shares with the parent, in shared memory, the time limit of its running job
+as a monotonic time (``busy_until``) and which job attempt that is (:func:`job_ident`). Slots share the content-addressed
 asset cache directory (atomic writes) and fetch assets themselves over their own session.
 
 In a slot: the Zenoh callback only decodes and answers what needs no work (undecodable job:
@@ -37,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import hashlib
 import json
 import logging
 import math
@@ -68,9 +74,19 @@ _SPAWN = multiprocessing.get_context("spawn")
 _WATCH_S = 0.05
 #: how often the parent supervises its slots
 _SUPERVISE_S = 0.1
-#: the parent kills a slot still busy this long after its job's time limit (a backstop: the
-#: slot's watchdog replies TIMEOUT at the limit unless the evaluator holds the GIL)
-BACKSTOP_S = 2.0
+#: the parent kills a slot still busy this long after its job's time limit and answers the job
+#: TIMEOUT itself (on the fate key): the slot's own watchdog replies at the limit unless the
+#: evaluator holds the GIL (a C loop), which starves it (issue 17, finding 10)
+BACKSTOP_S = 0.5
+#: how long a (re)started slot process may take to say ``ready`` before it is killed and tried again
+_START_TIMEOUT_S = 120.0
+#: fate answers kept per slot (the coordinator asks once, right after the get ended)
+_FATES_KEPT = 4
+
+
+def job_ident(job_id: str, attempt_id: int) -> bytes:
+    """16 bytes naming one attempt of one job: what a slot shares with its parent (a fixed size)."""
+    return hashlib.blake2b(f"{attempt_id}\0{job_id}".encode("utf-8", "surrogatepass"), digest_size=16).digest()
 
 
 def default_worker_id() -> str:
@@ -188,13 +204,16 @@ class _Slot:
     (stopping and idle: nothing will be replied any more); parent -> slot ``stop DEADLINE``
     (hand new jobs back; hand the running one back at the monotonic time DEADLINE) and ``exit``.
     ``busy_until`` (shared with the parent) is the running job's time limit as a monotonic time,
-    0 when idle: the parent's backstop.
+    0 when idle: the parent's backstop; ``running_ident`` (shared, 16 bytes) is that job's
+    :func:`job_ident`, written only while ``busy_until`` is 0 (so the parent reads a consistent
+    one when ``busy_until`` did not change around its read).
     """
 
-    def __init__(self, spec: SlotSpec, conn: Any, busy_until: Any) -> None:
+    def __init__(self, spec: SlotSpec, conn: Any, busy_until: Any, running_ident: Any) -> None:
         self.spec = spec
         self.conn = conn
         self.busy_until = busy_until
+        self.running_ident = running_ident
         self.key = keys.slot_job(spec.worker_id, spec.index)
         self.evaluator = load_evaluator(spec.evaluator)
         self.lock = threading.Lock()
@@ -299,6 +318,7 @@ class _Slot:
                         query.drop()
                     return
             limit = job.time_limit_s
+            self.running_ident.raw = job_ident(job.job_id, job.attempt_id)  # before busy_until
             cur.t0 = time.monotonic()
             cur.deadline = cur.t0 + limit
             self.busy_until.value = cur.deadline
@@ -398,7 +418,9 @@ class _Slot:
                 self.exit_now.set()
 
 
-def slot_main(conn: multiprocessing.connection.Connection, spec: SlotSpec, busy_until: Any) -> None:
+def slot_main(
+    conn: multiprocessing.connection.Connection, spec: SlotSpec, busy_until: Any, running_ident: Any
+) -> None:
     """Entry point of a slot process (see :class:`_Slot`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when slots stop
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
@@ -410,7 +432,7 @@ def slot_main(conn: multiprocessing.connection.Connection, spec: SlotSpec, busy_
         root.addHandler(handler)
     root.setLevel(spec.log_level)
     try:
-        slot = _Slot(spec, conn, busy_until)  # loads the evaluator while the parent says hello
+        slot = _Slot(spec, conn, busy_until, running_ident)  # loads the evaluator while the parent says hello
     except Exception as e:
         conn.send_bytes(f"error: {e}".encode())
         return
@@ -437,8 +459,11 @@ class _SlotProcess:
         self.proc: Any = None
         self.conn: multiprocessing.connection.Connection | None = None
         self.busy_until = _SPAWN.RawValue("d", 0.0)
+        self.running_ident = _SPAWN.RawArray("c", 16)
         self.restarts = -1
         self.drained = False
+        #: monotonic time of a (re)start whose ``ready`` the supervisor still waits for, else 0
+        self.starting_since = 0.0
 
     def start(self, go: bool = True) -> None:
         """Spawn the slot process; ``go=False``: it loads its evaluator and waits for :meth:`go`
@@ -447,7 +472,7 @@ class _SlotProcess:
         self.busy_until.value = 0.0
         self.drained = False
         proc = _SPAWN.Process(
-            target=slot_main, args=(child, self.spec, self.busy_until), name=f"bofarm-slot-{self.index}", daemon=True
+            target=slot_main, args=(child, self.spec, self.busy_until, self.running_ident), name=f"bofarm-slot-{self.index}", daemon=True
         )
         proc.start()
         child.close()
@@ -473,6 +498,17 @@ class _SlotProcess:
             ) from None
         if msg != b"ready":
             raise FarmError(f"slot process {self.index}: {msg[:300].decode('utf-8', 'replace')}")
+
+    def poll_ready(self) -> bool:
+        """Non-blocking :meth:`wait_ready` (the supervisor's restarts): True once ``ready`` came."""
+        conn = self.conn
+        if conn is not None and conn.poll(0):
+            self.wait_ready(0)  # reads the message: ready, or raises with what went wrong
+            return True
+        if not self.alive():
+            code = self.proc.exitcode if self.proc is not None else None
+            raise FarmError(f"slot process {self.index} ended while starting (exit code {code})")
+        return False
 
     def send(self, msg: bytes) -> None:
         if self.conn is not None:
@@ -524,6 +560,11 @@ class WorkerNode:
         self._recheck = threading.Event()
         #: the VersionSkewError of a coordinator met after start (run() raises it once stopped)
         self.refusal: Exception | None = None
+        #: slot -> jobs this process ended at their time limit (killed slot): (job_ident, limit
+        #: as a monotonic time, when killed); answered on the fate key, once each
+        self._fates: dict[int, list[tuple[bytes, float, float]]] = {}
+        self._fates_lock = threading.Lock()
+        self.timeouts_enforced = 0  # slots killed at a job's time limit by this parent
 
     def request_stop(self) -> None:
         """Begin a clean shutdown; called again, hand running jobs back at once."""
@@ -573,6 +614,68 @@ class WorkerNode:
         reason = "worker shutting down" if self.stopping else f"slot {slot} is restarting"
         self.handed_back += 1
         query.reply(query.key_expr, _result(job, self.worker_id, slot, disposition="handed_back", reason=reason).encode())
+
+    # the fate queryable: the coordinator's question after a job's get ended without a reply
+    def _on_fate(self, query: Any) -> None:
+        try:
+            self._answer_fate(query)
+        except Exception:  # a bug here must not stall the session
+            log.exception("error answering a fate query")
+        finally:
+            with contextlib.suppress(Exception):
+                query.drop()
+
+    def _answer_fate(self, query: Any) -> None:
+        """Reply the TIMEOUT result of a job this process killed at its time limit; otherwise no
+        reply at all (the coordinator then counts the attempt as failed, as before)."""
+        try:
+            worker_id, slot = keys.parse_slot_fate(str(query.key_expr))
+            payload = query.payload
+            if payload is None or worker_id != self.worker_id:
+                return
+            job = decode_as(payload.to_bytes(), Job)
+        except ProtocolError as e:
+            log.warning("ignoring fate query on %s: %s", query.key_expr, e)
+            return
+        ident = job_ident(job.job_id, job.attempt_id)
+        with self._fates_lock:
+            kept = self._fates.get(slot, [])
+            hit = next((f for f in kept if f[0] == ident), None)
+            if hit is None:
+                return
+            kept.remove(hit)
+        _, until, killed = hit
+        limit = job.time_limit_s
+        outcome = EvalOutcome(
+            status=EvalStatus.TIMEOUT,
+            failure_reason=(
+                f"evaluation ran past its {limit:g} s time limit without yielding to the slot's watchdog (an "
+                f"evaluator holding the GIL, e.g. a long C call); the worker killed the slot process after "
+                f"{killed - (until - limit):.1f} s"
+            ),
+            wall_s=max(0.0, killed - (until - limit)),
+            settings_fingerprint=job.request.settings.fingerprint(),
+            evaluator=self.config.evaluator,
+        )
+        query.reply(query.key_expr, _result(job, self.worker_id, slot, outcome=outcome).encode())
+
+    def _kill_overdue(self, s: _SlotProcess, now: float) -> None:
+        """Kill a slot still busy :data:`BACKSTOP_S` past its job's time limit, keeping which job
+        attempt it was running (for the fate query) when that can be read consistently."""
+        until = s.busy_until.value
+        if not (s.alive() and until > 0 and now > until + BACKSTOP_S):
+            return
+        ident = s.running_ident.raw
+        if s.busy_until.value != until:  # the job ended meanwhile: the next one is not overdue
+            return
+        with self._fates_lock:
+            kept = self._fates.setdefault(s.index, [])
+            kept.append((ident, until, now))
+            del kept[:-_FATES_KEPT]
+        self.timeouts_enforced += 1
+        log.error("slot %d still busy %.1f s past its job's time limit (its watchdog could not run): killing it; "
+                  "the job is answered TIMEOUT", s.index, now - until)
+        s.kill()
 
     def _check_version(self, session: Any) -> None:
         """Version hello before anything is declared: a coordinator of another protocol version
@@ -634,25 +737,36 @@ class WorkerNode:
         )
 
     def _supervise(self) -> None:
-        """Restart dead slots; kill a slot past its job's time limit + BACKSTOP_S."""
+        """Kill a slot past its job's time limit + BACKSTOP_S (every slot first); restart dead
+        slots without waiting for them (a restarting slot's ``ready`` is polled on later rounds,
+        so one slow start never delays the time limits of the others)."""
         now = time.monotonic()
         for s in self.slots:
             if self.stopping:
                 return
-            until = s.busy_until.value
-            if s.alive() and until > 0 and now > until + BACKSTOP_S:
-                log.error("slot %d still busy %.1f s past its job's time limit: killing it", s.index, now - until)
-                s.kill()
+            self._kill_overdue(s, now)
+        for s in self.slots:
+            if self.stopping:
+                return
+            if s.starting_since:
+                try:
+                    if s.poll_ready():
+                        s.starting_since = 0.0
+                        continue
+                    if now - s.starting_since < _START_TIMEOUT_S:
+                        continue
+                    raise FarmError(f"slot process {s.index} did not start within {_START_TIMEOUT_S:g} s")
+                except FarmError as e:  # tried again on the next round
+                    log.error("slot %d: could not restart the slot process: %s", s.index, e)
+                    s.kill()
+                    s.starting_since = 0.0
             if not s.alive():
                 code = s.proc.exitcode if s.proc is not None else None
                 if code not in (0, None):
                     log.warning("slot %d process ended with exit code %s; restarting it", s.index, code)
                 s.kill()
-                try:
-                    s.start()
-                    s.wait_ready()
-                except FarmError:  # tried again on the next round
-                    log.exception("slot %d: could not restart the slot process", s.index)
+                s.start()
+                s.starting_since = time.monotonic()
 
     def run(self, stop: threading.Event | None = None) -> None:
         """Serve jobs until stopped, then shut down cleanly (see the module docstring)."""
@@ -660,7 +774,7 @@ class WorkerNode:
 
         cfg = self.config
         session = None
-        queryable = presence = None
+        queryable = presence = fates = None
         try:
             # slot processes start (spawn: safe with or without a Zenoh session) and load their
             # evaluator meanwhile; they open their sessions only after the hello (go)
@@ -673,6 +787,10 @@ class WorkerNode:
             queryable = session.declare_queryable(
                 keys.worker_slot_jobs(self.worker_id), zenoh.handlers.Callback(self._on_query, indirect=False),
                 complete=False,
+            )
+            fates = session.declare_queryable(
+                keys.worker_slot_fates(self.worker_id), zenoh.handlers.Callback(self._on_fate, indirect=False),
+                complete=True,
             )
             for s in self.slots:
                 s.go()
@@ -697,7 +815,7 @@ class WorkerNode:
         finally:
             for s in self.slots:
                 s.kill()
-            for ent in (self._token, presence, queryable):
+            for ent in (self._token, presence, queryable, fates):
                 if ent is not None:
                     with contextlib.suppress(Exception):
                         ent.undeclare()

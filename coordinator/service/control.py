@@ -143,9 +143,9 @@ class ControlHandler:
             if req.campaign_id is not None and req.campaign_id not in t.campaigns:
                 if t.store.get_campaign(req.campaign_id) is None:
                     return StatusReply(ok=False, error=f"no campaign {req.campaign_id!r}; `farm list` shows the ids")
-            campaigns = campaign_infos(t.store, t.campaigns, t.machines, req.campaign_id, with_runs=True)
-            now = t.clock()
             rec = getattr(t, "recorder", None)
+            campaigns = campaign_infos(t.store, t.campaigns, t.machines, req.campaign_id, with_runs=True, recorder=rec)
+            now = t.clock()
             return StatusReply(
                 ok=True,
                 campaigns=campaigns,
@@ -155,7 +155,8 @@ class ControlHandler:
                 security=getattr(t, "exposure", None),
             )
         if isinstance(req, ListRequest):
-            return ListReply(ok=True, campaigns=campaign_infos(t.store, t.campaigns, t.machines, None, with_runs=False))
+            return ListReply(ok=True, campaigns=campaign_infos(t.store, t.campaigns, t.machines, None, with_runs=False,
+                                                               recorder=getattr(t, "recorder", None)))
         return ErrorReply(error=f"unsupported request {type(req).__name__}")
 
     def _answer_query(self, req: QueryRequest, reply: Callable[[Message], None]) -> None:
@@ -179,11 +180,19 @@ def campaign_infos(
     machines: Mapping[str, RunMachine],
     campaign_id: str | None,
     with_runs: bool,
+    recorder: Any = None,
 ) -> list[CampaignInfo]:
     """Every campaign of the memory (or only ``campaign_id``), in the memory's order: the live
     ones from their run machines, the others (finished before this process started) from the
-    memory. ``with_runs``: include each run's :class:`RunInfo`."""
+    memory. ``with_runs``: include each run's :class:`RunInfo`.
+
+    Nothing is shown that is not in the file (issue 17, finding 8): with the ``recorder`` (the
+    loop's :class:`~coordinator.service.recording.Recorder`), iterations told but not yet written
+    are not counted, and a run or campaign whose final status is not yet written is shown as
+    ``storing`` (not done)."""
     out = []
+    unstored = getattr(recorder, "unstored_iterations", {})
+    ends = getattr(recorder, "unstored_ends", set())
     live = dict(live)
     for rec in store.list_campaigns():
         if campaign_id is not None and rec.campaign_id != campaign_id:
@@ -195,14 +204,14 @@ def campaign_infos(
                 CampaignInfo(
                     campaign_id=cs.campaign_id,
                     name=cs.campaign.name,
-                    state=cs.state,
+                    state="storing" if cs.campaign_id in ends else cs.state,
                     priority=cs.campaign.priority,
                     created_at=cs.created_at,
                     n_runs=len(ms),
-                    n_done=sum(m.state.is_finished() for m in ms),
-                    evaluations=sum(m.told for m in ms),
+                    n_done=sum(m.state.is_finished() and m.run_id not in ends for m in ms),
+                    evaluations=sum(m.iterations - unstored.get(m.run_id, 0) for m in ms),
                     planned_evaluations=sum(m.spec.budget.total for m in ms),
-                    runs=[run_info(m) for m in ms] if with_runs else [],
+                    runs=[run_info(m, unstored.get(m.run_id, 0), m.run_id in ends) for m in ms] if with_runs else [],
                 )
             )
         else:
@@ -216,7 +225,7 @@ def stored_campaign_info(store: MemoryStore, rec: Any, with_runs: bool) -> Campa
     per_run = {
         row[0]: (int(row[1]), row[2])
         for row in store.query(
-            "SELECT run_id, count(*), max(CASE WHEN phase <> 'final' THEN score END) "
+            "SELECT run_id, count(DISTINCT iteration), max(CASE WHEN phase <> 'final' THEN score END) "
             f"FROM episodic WHERE campaign_id = '{cid}' GROUP BY 1",
             100_000,
         )[1]
@@ -263,16 +272,18 @@ def stored_campaign_info(store: MemoryStore, rec: Any, with_runs: bool) -> Campa
     )
 
 
-def run_info(m: RunMachine) -> RunInfo:
-    """A live run's :class:`RunInfo`, from its machine."""
+def run_info(m: RunMachine, unstored: int = 0, end_unstored: bool = False) -> RunInfo:
+    """A live run's :class:`RunInfo`, from its machine; ``unstored``: its iterations told but not
+    yet in the file (not counted); ``end_unstored``: its final status is not yet in the file
+    (shown as ``storing``)."""
     return RunInfo(
         run_id=m.run_id,
         object_name=m.spec.object_name,
         condition=m.spec.condition.value,
         run_index=m.spec.run_index,
-        state=m.state.value,
+        state="storing" if end_unstored else m.state.value,
         phase=m.phase,
-        iteration=m.told,
+        iteration=m.iterations - unstored,
         total=m.spec.budget.total,
         pending=len(m.pending),
         best=m.best,

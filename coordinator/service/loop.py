@@ -432,7 +432,8 @@ class Coordinator:
         if all(r.state.is_finished() for r in runs) and cs.state not in ("done", "cancelled"):
             cs.state = "done"
             cid = cs.campaign_id
-            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "done"))
+            self.recorder.enqueue(f"the status of campaign {cid}", lambda: self.store.set_campaign_status(cid, "done"),
+                                  ends=cid)
             self.scheduler.forget(cs.campaign_id)
             log.info("campaign %s done", cs.campaign_id)
 
@@ -578,6 +579,7 @@ class Coordinator:
                 if r is not None and r.status in ("done", "aborted", "cancelled"):
                     m.state = RunState(r.status)
                     m.told, m.best, m.source = h.told, h.best, r.similar_object
+                    m.recorded = dict(h.recorded)
                     res = self.store.get_run_result(spec.run_id)
                     m.final_mean = res.final_mean if res else None
                     m.phase = "done" if r.status == "done" else r.status
@@ -607,7 +609,7 @@ class Coordinator:
         """Every campaign finished and the memory updated (the demo and tests wait for this)."""
         return all(cs.state in ("done", "cancelled") for cs in self.campaigns.values()) and all(
             f.done() for f in list(self._updates)
-        )
+        ) and self.recorder.healthy
 
 
 def _iteration_of(job_id: str) -> int:

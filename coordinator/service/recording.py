@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -111,6 +111,10 @@ class Recorder:
         self._retry_at = 0.0
         self._backoff = 0.0
         self.failed_writes = 0  # attempts that failed for the environment (tests, status)
+        #: run id -> iterations told (first evaluation of the iteration) but not yet in the file
+        self.unstored_iterations: Counter[str] = Counter()
+        #: runs / campaigns whose final status is told but not yet in the file
+        self.unstored_ends: set[str] = set()
 
     @property
     def healthy(self) -> bool:
@@ -138,12 +142,24 @@ class Recorder:
             worker_id=cmd.worker_id or None,
         )
         self._pending.append((rec, cmd.state))
+        if rec.attempt_id == 0:
+            self.unstored_iterations[rec.run_id] += 1
         if len(self._pending) >= self.batch_max:
             self.flush()
 
-    def enqueue(self, what: str, op: Callable[[], None]) -> bool:
-        """Write ``op`` after everything queued before it; True when the queue drained."""
+    def enqueue(self, what: str, op: Callable[[], None], *, ends: str | None = None) -> bool:
+        """Write ``op`` after everything queued before it; True when the queue drained.
+        ``ends``: the run or campaign id whose final status ``op`` writes (``farm status`` does
+        not show it finished before that is in the file)."""
         self._stage()
+        if ends is not None:
+            self.unstored_ends.add(ends)
+
+            def op_then_stored(op: Callable[[], None] = op, key: str = ends) -> None:
+                op()
+                self.unstored_ends.discard(key)
+
+            op = op_then_stored
         self._ops.append((what, op))
         return self._drain()
 
@@ -167,7 +183,7 @@ class Recorder:
             self._ops.append((f"{len(runs)} started run(s)", lambda: self.store.put_runs(runs)))
         batch, self._pending = self._pending, []
         if batch:
-            self._ops.append((f"{len(batch)} evaluation(s)", lambda: self._write_batch(batch)))
+            self._ops.append((f"{len(batch)} evaluation(s)", lambda: self._write_batch_and_count(batch)))
 
     def _drain(self, *, force: bool = False) -> bool:
         if self.error is not None and not force and self._clock() < self._retry_at:
@@ -206,6 +222,16 @@ class Recorder:
             self._note_error(self.error)
         else:
             log.warning("writing %s to the memory still fails (%s); next try in %g s", what, e, self._backoff)
+
+    def _write_batch_and_count(self, batch: list[tuple[Any, dict[str, Any] | None]]) -> None:
+        self._write_batch(batch)  # raises (stays queued) when the file cannot be written
+        for rec, _ in batch:
+            if rec.attempt_id == 0:
+                left = self.unstored_iterations[rec.run_id] - 1
+                if left > 0:
+                    self.unstored_iterations[rec.run_id] = left
+                else:
+                    del self.unstored_iterations[rec.run_id]
 
     def _write_batch(self, batch: list[tuple[Any, dict[str, Any] | None]]) -> None:
         try:
@@ -281,7 +307,7 @@ class Recorder:
             else:
                 self.store.put_run(row)
 
-        self.enqueue(f"the status of run {m.run_id}", write_status)
+        self.enqueue(f"the status of run {m.run_id}", write_status, ends=m.run_id)
 
 
 @dataclass(frozen=True)

@@ -199,3 +199,19 @@ def plugin_gil_hog(c: EvalContext) -> float:
 
     re.match(r"(a+)+$", "a" * 64 + "b")
     return 1.0
+
+
+def plugin_gil_hog_once(c: EvalContext) -> float:
+    """Holds the GIL (as :func:`plugin_gil_hog`) in the first evaluation of the worker only (the
+    file ``$BOFARM_TEST_HOG_MARK`` is created then); later ones return a score at once."""
+    import os
+    import re
+
+    mark = os.environ["BOFARM_TEST_HOG_MARK"]
+    try:
+        fd = os.open(mark, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return 40.0 + c.request.params.get("p1", 0.0)
+    os.close(fd)
+    re.match(r"(a+)+$", "a" * 64 + "b")
+    return 1.0

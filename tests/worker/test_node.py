@@ -228,16 +228,27 @@ def test_killed_idle_slot_is_restarted_and_its_job_handed_back_meanwhile(farm: F
     farm.wait_for(lambda: "exit code -9" in (farm.tmp / "w0.log").read_text(), 5, "the parent logging the exit code")
 
 
-def test_parent_kills_a_slot_whose_watchdog_cannot_run(farm: Farm) -> None:
-    """An evaluator holding the GIL starves the slot's watchdog: the parent's backstop kills
-    the slot 2 s past the time limit; the attempt fails (no reply) and the slot is restarted."""
+def test_parent_kills_a_slot_whose_watchdog_cannot_run_and_answers_timeout(farm: Farm) -> None:
+    """An evaluator holding the GIL (one long C call) starves the slot's watchdog: the parent
+    kills the slot BACKSTOP_S past the time limit and, asked on the fate key once the get ended
+    without a reply, answers the job TIMEOUT — one TIMEOUT result, no failed attempt, nothing
+    redone (issue 17, finding 10: it was 3 attempts of limit + 2 s, then "job poisoned: no reply").
+    The slot is restarted and serves the next job."""
     p = farm.start_worker("w0", 1, PLUG + "plugin_gil_hog", "--drain-s", "0.5")
     farm.wait_joined("w0")
     t0 = time.monotonic()
     farm.dispatcher.submit(sleep_job(0, sleep_s=0.0, time_limit_s=0.3))
-    farm.events_until(lambda evs: bool(of(evs, JobFailed)), timeout=20)
-    failed = of(farm.seen, JobFailed)[0]
-    assert "no reply" in failed.reason and not failed.poisoned
-    assert 2.0 <= time.monotonic() - t0 < 10
-    farm.wait_for(lambda: "past its job's time limit: killing it" in (farm.tmp / "w0.log").read_text(), 5, "backstop log")
+    (done,) = farm.events_until(n_done(1), timeout=20)[-1:]
+    took = time.monotonic() - t0
+    assert not of(farm.seen, JobFailed), of(farm.seen, JobFailed)
+    assert isinstance(done, JobDone) and done.job_id == "r/0" and done.attempt_id == 1 and done.worker_id == "w0"
+    assert done.outcome.status is EvalStatus.TIMEOUT and done.outcome.score is None
+    reason = done.outcome.failure_reason or ""
+    assert "0.3 s time limit" in reason and "killed the slot process" in reason, reason
+    assert 0.3 <= (done.outcome.wall_s or 0) < 3
+    assert 0.3 + 0.5 <= took < 6, took  # the limit + BACKSTOP_S (+ supervision, the fate round trip)
+    assert farm.dispatcher.stats().failed_attempts == 0 and farm.dispatcher.stats().dispatched == 1
+    farm.wait_for(lambda: "past its job's time limit (its watchdog could not run): killing it"
+                  in (farm.tmp / "w0.log").read_text(), 5, "the parent's log line")
     assert p.poll() is None  # the worker itself carries on
+
