@@ -211,7 +211,9 @@ def plugin_gil_hog_once(c: EvalContext) -> float:
     try:
         fd = os.open(mark, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
     except FileExistsError:
-        return 40.0 + c.request.params.get("p1", 0.0)
+        from worker.evaluators import trivial_score
+
+        return trivial_score(c.request.params, c.request.seed)
     os.close(fd)
     re.match(r"(a+)+$", "a" * 64 + "b")
     return 1.0
