@@ -127,6 +127,45 @@ def _remove_new(path: Path) -> None:
             p.unlink()
 
 
+#: an existing file this small whose every byte is zero holds nothing: a start that failed before
+#: DuckDB wrote its header (a full disk, a crash) left it, and it is initialised in place
+_EMPTY_MAX_BYTES = 64 << 20
+
+
+def _never_initialised(path: Path) -> bool:
+    """True if ``path`` (an existing file) is empty or all zero bytes, up to _EMPTY_MAX_BYTES:
+    no DuckDB header and no data of any kind (nothing to lose by initialising it)."""
+    if path.stat().st_size > _EMPTY_MAX_BYTES:
+        return False
+    with path.open("rb") as f:
+        while chunk := f.read(1 << 20):
+            if chunk.count(0) != len(chunk):
+                return False
+    return True
+
+
+def _replace_empty(path: Path) -> None:
+    """Remove the never-initialised file ``path`` so that DuckDB creates a fresh memory there,
+    unless another process holds it open (DuckDB's lock) or a write-ahead log lies beside it."""
+    import fcntl
+
+    wal = _wal(path)
+    if wal.exists() and wal.stat().st_size > 0:
+        raise MemoryStoreError(
+            f"{path} is empty but a write-ahead log {wal} lies beside it: it was left untouched; move both "
+            "aside (they may hold data) or pass another path")
+    with path.open("rb+") as f:
+        try:
+            fcntl.lockf(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            raise MemoryStoreError(f"{path} is held open by another process: stop it or query through it ({e})") from e
+        if not _never_initialised(path):  # written meanwhile: not ours to replace
+            raise MemoryStoreError(f"{path} changed while it was being opened; try again")
+        path.unlink()
+        with contextlib.suppress(OSError):
+            wal.unlink()
+
+
 def _size(text: str) -> str:
     """A DuckDB size setting (``2GB``, ``500MiB``), checked so it can be put in a SET statement."""
     if not isinstance(text, str) or not re.fullmatch(r"\d+(\.\d+)?\s*(B|KB|MB|GB|TB|KiB|MiB|GiB|TiB)", text.strip()):
@@ -197,22 +236,31 @@ class MemoryStore:
         - older schema: migrated forward, one transaction per version (not when read-only:
           then :class:`SchemaVersionError` says to open it writable once);
         - newer or unknown schema version: :class:`SchemaVersionError`;
+        - an existing file that was never initialised (0 bytes, or only zero bytes, up to 64
+          MiB: left by a start that failed on a full disk): initialised as a new memory, with a
+          warning in the log (``read_only=True`` refuses; so does a file another process holds);
         - a file that is not a DuckDB database, or a DuckDB database that is not a bofarm
-          memory, or a corrupt one: :class:`MemoryStoreError`. An existing file is never
-          recreated or overwritten.
+          memory, or a corrupt one: :class:`MemoryStoreError`. An existing file that holds
+          anything is never recreated or overwritten.
         - a file another process holds open for writing: :class:`MemoryStoreError`.
         """
         path = Path(path)
+        if path.exists() and path.is_file() and _never_initialised(path):
+            # 0 bytes or only zero bytes (a start that failed on a full disk, a crash before
+            # DuckDB wrote its header): nothing in it, so it is initialised (issue 17, finding 9)
+            if read_only:
+                raise MemoryStoreError(
+                    f"{path} is an empty file ({path.stat().st_size} bytes, never initialised, e.g. left by a "
+                    "start that failed on a full disk): there is nothing to read; start the coordinator on it "
+                    "(it initialises it) or pass another path")
+            log.warning("memory file %s is empty (%d bytes, never initialised: left by a start that failed, e.g. "
+                        "on a full disk); initialising it", path, path.stat().st_size)
+            _replace_empty(path)
         if path.exists():
             if not path.is_file():
                 raise MemoryStoreError(f"{path} is not a file; give the path of a memory file")
             with path.open("rb") as f:
                 head = f.read(12)
-            if not head:
-                raise MemoryStoreError(
-                    f"{path} exists but is not a DuckDB database: it is empty (0 bytes), as an older "
-                    "bofarm left it after a start that failed (e.g. on a full disk); it was left "
-                    "untouched: delete it if it is that, or pass another path")
             if len(head) < 12 or head[8:12] != _DUCKDB_MAGIC:
                 raise MemoryStoreError(
                     f"{path} exists but is not a DuckDB database (foreign or corrupt file); "

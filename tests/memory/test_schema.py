@@ -84,12 +84,16 @@ def test_foreign_text_file_is_refused_and_kept(tmp_path: Path) -> None:
     assert path.read_bytes() == before
 
 
-def test_empty_existing_file_is_refused_and_kept(tmp_path: Path) -> None:
+def test_empty_existing_file_is_initialised(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """A 0-byte file (a start that failed on a full disk) holds nothing: it becomes a memory,
+    with a warning (issue 17, finding 9; it used to block every start until deleted by hand)."""
     path = tmp_path / "empty.duckdb"
     path.touch()
-    with pytest.raises(MemoryStoreError, match="not a DuckDB database"):
-        MemoryStore.open(path)
-    assert path.read_bytes() == b""
+    with caplog.at_level("WARNING", logger="memory.store"), MemoryStore.open(path) as m:
+        assert m.schema_version == CURRENT_VERSION
+    assert "is empty (0 bytes, never initialised" in caplog.text and "initialising it" in caplog.text
+    with MemoryStore.open(path, read_only=True) as m:
+        assert m.list_campaigns() == []
 
 
 def test_corrupt_duckdb_file_is_refused(tmp_path: Path) -> None:

@@ -129,3 +129,30 @@ def test_a_worker_under_access_control_sees_a_coordinator_appear(coord: Coordina
         assert not node.stopping and node.refusal is None  # same version: it serves on
     finally:
         server.close()
+
+
+def test_the_fate_answer_of_a_gil_holding_hang_passes_the_access_control(
+    coord: Coordinator, certs: Certs, tmp_path: Path
+) -> None:
+    """Issue 17, finding 10 under mTLS + ACL: the worker's TIMEOUT answer on its own fate key
+    (``keys.slot_fate``, inside its ``bofarm/v1/worker/ID/**`` grant) reaches the dispatcher."""
+    from coordinator.dispatch import JobFailed
+
+    coord.worker(certs, tmp_path, "w1", cert_of="w1", evaluator="python:tests.worker.test_evaluators:plugin_gil_hog")
+    end = time.monotonic() + 30
+    while not coord.dispatcher.workers() and time.monotonic() < end:
+        time.sleep(0.02)
+    req = EvalRequest(object_name="box", params={"p1": 0.0}, seed=1, settings=SimSettings(time_limit_s=0.3))
+    coord.dispatcher.submit(JobSpec(job_id="h/0", campaign_id="c", run_id="h", iteration=0, request=req, timeout_s=10.0))
+    end = time.monotonic() + 30
+    ev: Any = None
+    while time.monotonic() < end:
+        try:
+            ev = coord.dispatcher.events.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        if isinstance(ev, JobDone | JobFailed):
+            break
+    assert isinstance(ev, JobDone), ev
+    assert ev.worker_id == "w1" and ev.outcome.status.value == "timeout", ev
+    assert "killed the slot process" in (ev.outcome.failure_reason or "")

@@ -15,7 +15,7 @@ import pytest
 
 from coordinator.demo import start_worker, stop_process, subprocess_env
 from memory import MemoryStore
-from shared.protocol_control import ControlClient, StatusRequest, SubmitRequest
+from shared.protocol_control import ControlClient, QueryRequest, StatusRequest, SubmitRequest
 from tests.security.attack import coordinator_process, farm_cmd
 
 pytestmark = pytest.mark.timeout(300)
@@ -107,6 +107,10 @@ def test_full_disk_mid_campaign_pauses_retries_and_resumes(tmpfs: Path, tmp_path
                 st = status()
                 # (the 2 jobs running when it happened may still finish)
                 assert st.campaigns[0].state != "done" and st.campaigns[0].evaluations <= told + 2, st.campaigns[0]
+                # nothing shown that is not in the file: the count is what the file holds
+                q = c.request(QueryRequest(sql="SELECT count(DISTINCT (run_id, iteration)) FROM episodic"))
+                assert st.campaigns[0].evaluations == q.rows[0][0], (st.campaigns[0], q.rows)
+                assert all(r.state != "done" or r.iteration == 14 for r in st.campaigns[0].runs)
                 assert coord.poll() is None
                 filler.unlink()
                 end = time.monotonic() + 120
