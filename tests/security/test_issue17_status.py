@@ -79,8 +79,9 @@ def test_status_shows_nothing_that_is_not_in_the_file(tmp_path, monkeypatch: pyt
     c, disp = make(tmp_path)
     cid, _ = c.submit(CAMPAIGN)
     store = c.store
-    real = {n: getattr(store, n) for n in ("record_evaluations", "set_run_status", "put_run_result",
-                                           "set_campaign_status")}
+    # only the evaluations' transaction fails (it is the biggest: on a nearly full disk the small
+    # ones — a run's result, a status — still landed, so the file showed a result ahead of its rows)
+    real = {n: getattr(store, n) for n in ("record_evaluations", "record_evaluation")}
 
     def full(*a, **k):  # what DuckDB raises on a full disk
         raise duckdb.IOException('IO Error: Could not write file "m.duckdb": No space left on device')
@@ -107,6 +108,9 @@ def test_status_shows_nothing_that_is_not_in_the_file(tmp_path, monkeypatch: pyt
     assert info.state == "storing" and info.n_done == 0 and info.runs[0].state == "storing", info
     assert info.runs[0].iteration == in_file
     assert not c.is_idle()  # the demo and tests do not take it as finished
+    # the file never shows the run ahead of its rows: its result and status wait behind them
+    assert store.run_results() == [] and store.get_run(f"{cid}/r000").status == "running"  # type: ignore[union-attr]
+    assert store.get_campaign(cid).status == "running"  # type: ignore[union-attr]
     # space comes back: the queued writes land by themselves, in order, and it is done
     for n, f in real.items():
         monkeypatch.setattr(store, n, f)
