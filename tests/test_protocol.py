@@ -270,3 +270,18 @@ def test_typed_decode_fast_path_refuses_like_the_slow_path() -> None:
     d["extra"] = 1
     with pytest.raises(ProtocolError, match="extra"):
         decode_as(json.dumps(d).encode(), Job)
+
+
+def test_slot_fate_keys_round_trip_and_stay_apart_from_job_keys() -> None:
+    import zenoh
+
+    from shared import keys
+
+    k = keys.slot_fate("w-1", 3)
+    assert keys.parse_slot_fate(k) == ("w-1", 3)
+    assert zenoh.KeyExpr(keys.worker_slot_fates("w-1")).includes(zenoh.KeyExpr(k))
+    # the job queryables (the slot's complete one, the parent's fallback) never see a fate query
+    assert not zenoh.KeyExpr(keys.worker_slot_jobs("w-1")).includes(zenoh.KeyExpr(k))
+    for bad in (keys.slot_job("w-1", 3), "bofarm/v1/worker/w-1/slot/x/fate", "bofarm/v1/worker/*/slot/3/fate"):
+        with pytest.raises(ProtocolError):
+            keys.parse_slot_fate(bad)

@@ -165,7 +165,8 @@ def test_acl_patterns_include_every_key_of_shared_keys() -> None:
 
     inc = lambda pat, key: zenoh.KeyExpr(pat).includes(zenoh.KeyExpr(key))  # noqa: E731
     w1_jobs, w1_live = L.for_worker(L.worker_jobs, "w1"), L.for_worker(L.worker_liveliness, "w1")
-    for key in (keys.slot_job("w1", 0), keys.slot_job("w1", 31), keys.worker_slot_jobs("w1")):
+    for key in (keys.slot_job("w1", 0), keys.slot_job("w1", 31), keys.worker_slot_jobs("w1"),
+                keys.slot_fate("w1", 0), keys.worker_slot_fates("w1")):
         assert inc(w1_jobs, key)
         assert not inc(L.for_worker(L.worker_jobs, "w2"), key)
     assert inc(w1_live, keys.worker_liveliness("w1", 4))
