@@ -1,12 +1,15 @@
 """Fixed-seed BO runs whose every proposal is recorded, to hold engine speed-ups to bit identity.
 
 ``python -m tests.bo.proposal_cases record`` (from the repository root) writes
-``tests/bo/data/recorded_proposals.json``: for each case below, every proposal's raw-unit floats
-(as ``float.hex``, exact) and the run's final state. The file in the repository was recorded
-with the engine of main at commit 04a8332 (before the proposal speed-ups of issue 18, item 2),
-so ``tests/bo/test_proposal_identity.py`` checks that today's engine proposes the very same
-floats. Re-record only for a change that is *meant* to alter proposals (and say so in
-docs/bo.md, with its paired ``bo_quality.py`` comparison).
+``tests/bo/data/recorded_proposals/PLATFORM.json``: for each case below, every proposal's
+raw-unit floats (as ``float.hex``, exact) and the run's final state. PLATFORM is the numeric
+platform (``numeric_platform()`` of ``benchmarks/sim_perf_identity.py``: numpy's SIMD level and
+BLAS kernels), because the last bits of a GP fit differ between them. The files in the
+repository were recorded with the engine of main at commit 04a8332 (before the proposal
+speed-ups of issue 18, item 2; on a new platform: ``git worktree add /tmp/ref 04a8332``, copy
+this file into it and run it there), so ``tests/bo/test_proposal_identity.py`` checks that
+today's engine proposes the very same floats. Re-record only for a change that is *meant* to
+alter proposals (and say so in docs/bo.md, with its paired ``bo_quality.py`` comparison).
 """
 
 from __future__ import annotations
@@ -21,7 +24,20 @@ import numpy as np
 from coordinator.bo import BOConfig, BORun
 from shared.space import DEFAULT_SPACE, SearchSpace
 
-DATA = Path(__file__).resolve().parent / "data" / "recorded_proposals.json"
+RECORDINGS = Path(__file__).resolve().parent / "data" / "recorded_proposals"
+
+
+def numeric_platform() -> str:
+    """The numeric platform the recordings are keyed by (the simulator identity fixtures' key)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    try:
+        from sim_perf_identity import numeric_platform as key
+    finally:
+        sys.path.pop(0)
+    return key()
+
+
+DATA = RECORDINGS / f"{numeric_platform()}.json"
 SPACE4 = SearchSpace.from_bounds({"a": (-1.0, 1.0), "b": (0.0, 10.0), "c": (5.0, 6.0), "d": (0.0, 1.0)})
 INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
 
