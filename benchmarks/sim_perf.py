@@ -117,7 +117,9 @@ def main() -> None:  # noqa: C901
     if args.paired:
         a, b = medians["v2"], medians["default"]
         objs = args.objects or C.names()
-        text += ("### paired: CPU s median, version 2 -> version 3 (default)\n\n| object | v2 | v3 | ratio |\n|---|---|---|---|\n"
+        v = configs["default"].sim_version
+        text += (f"### paired: CPU s median, version 2 -> version {v} (default)\n\n| object | v2 | v{v} | ratio |\n"
+                 "|---|---|---|---|\n"
                  + "".join(f"| {o} | {x:.2f} | {y:.2f} | {y / x:.2f} |\n" for o, x, y in zip(objs, a, b))
                  + f"| **median of medians** | **{np.median(a):.2f}** | **{np.median(b):.2f}** | "
                  f"{np.median(b) / np.median(a):.2f} |\n\n")
