@@ -15,6 +15,8 @@ An iteration whose evaluation failed may be re-proposed by the engine (failure p
 
 While the machine is ``ASKING`` its BO engine is lent to the command executor (:class:`Ask`
 carries it); the machine does not touch it until :class:`Proposed` or :class:`AskFailed` comes back.
+When the ask ran in a proposal process on a copy restored from the engine's snapshot,
+:class:`Proposed` brings that copy back and it replaces the lent engine.
 
 State diagram::
 
@@ -111,6 +113,9 @@ class AskPermit:
 @dataclass(frozen=True)
 class Proposed:
     proposals: list[Any]  # list[coordinator.bo.Proposal]
+    #: the engine after the ask when the ask ran on a restored copy of the lent engine (a
+    #: proposal process, :mod:`coordinator.service.proposals`): it replaces the lent one
+    bo: BOEngine | None = None
 
 
 @dataclass(frozen=True)
@@ -355,6 +360,8 @@ class RunMachine:
 
     def _proposed(self, ev: Proposed) -> list[Command]:
         self._require(ev, RunState.ASKING)
+        if ev.bo is not None:
+            self.bo = ev.bo
         assert self.bo is not None  # noqa: S101 - invariant of ASKING, not input validation
         self.phase = _phase_name(self.bo.phase)
         if not ev.proposals:

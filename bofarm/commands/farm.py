@@ -243,8 +243,21 @@ def register(app: typer.Typer) -> None:
         max_attempts: Annotated[
             int, typer.Option("--max-attempts", min=1, help="Failed dispatches of a job before it is poisoned.")
         ] = 3,
+        proposal_procs: Annotated[
+            int | None,
+            typer.Option(
+                "--proposal-procs", min=0, max=256,
+                help="Processes computing BO proposals (GP fit + CMA-ES) in parallel; default min(4, cores); "
+                "0: on --proposal-threads threads of the coordinator process (one core at most).",
+            ),
+        ] = None,
+        proposal_timeout: Annotated[
+            float,
+            typer.Option("--proposal-timeout", min=0.1, max=3600,
+                         help="Seconds a proposal process may take for one ask before it is replaced and the ask recomputed."),
+        ] = 120.0,
         proposal_threads: Annotated[
-            int, typer.Option("--proposal-threads", min=1, max=64, help="Threads computing BO proposals (GP + CMA-ES).")
+            int, typer.Option("--proposal-threads", min=1, max=64, help="Threads computing BO proposals when --proposal-procs is 0.")
         ] = 1,
         query_timeout: Annotated[
             float, typer.Option("--query-timeout", min=0.1, max=3600, help="Seconds a `farm query` may run before it is stopped.")
@@ -276,6 +289,7 @@ def register(app: typer.Typer) -> None:
 
         from coordinator.dispatch import DispatchConfig
         from coordinator.service import CoordinatorConfig, CoordinatorService
+        from coordinator.service.proposals import default_procs
         from shared.transport import Mode, TransportConfig
 
         from shared.security import check_exposure
@@ -307,7 +321,10 @@ def register(app: typer.Typer) -> None:
             transport,
             dispatch_config=DispatchConfig(max_attempts=max_attempts),
             coordinator_config=CoordinatorConfig(
-                proposal_threads=proposal_threads, query_timeout_s=query_timeout, exposure=exposure),
+                proposal_threads=proposal_threads,
+                proposal_procs=default_procs() if proposal_procs is None else proposal_procs,
+                proposal_timeout_s=proposal_timeout,
+                query_timeout_s=query_timeout, exposure=exposure),
         )
 
         def _stop(signum: int, frame: Any) -> None:

@@ -7,8 +7,11 @@ set-ups and proposals computed off the loop, and control requests. It executes t
 commands:
 
 - ``Setup`` -> :func:`coordinator.service.setup.set_up_run` on the set-up thread (meta-learning,
-  may load PointNet); ``Ask`` -> ``BOEngine.ask`` (GP fit + CMA-ES, ~0.1 s) on the proposal
-  thread(s); their results come back through the inbox, so dispatch never stalls;
+  may load PointNet); ``Ask`` -> ``BOEngine.ask`` (GP fit + CMA-ES, ~0.1 s) in the proposal
+  processes (:class:`~coordinator.service.proposals.ProposalPool`, ``proposal_procs`` > 0: the
+  run's snapshot goes to a child process, the engine restored from its answer comes back) or on
+  the proposal thread(s) (``proposal_procs = 0``); their results come back through the inbox, so
+  dispatch never stalls;
 - ``SubmitJob`` / ``CancelJobs`` -> the dispatcher;
 - ``Record`` / ``Started`` / ``Finished`` -> the :class:`~coordinator.service.recording.Recorder`
   (results with the run's BO snapshot, one transaction per loop step), which is what
@@ -48,6 +51,7 @@ from coordinator.runmachine import (
     Finished,
     JobPoisoned,
     Proposed,
+    pending_proposals,
     Record,
     ResultArrived,
     Resumed,
@@ -64,6 +68,7 @@ from coordinator.runmachine import (
 from coordinator.scheduler import Candidate, Scheduler
 from coordinator.service.control import ControlHandler, ControlItem
 from coordinator.service.objects import ObjectResolver, remember_objects
+from coordinator.service.proposals import PoolResult, ProposalPool, restore_ref
 from coordinator.service.recording import Recorder, RunHistory, _run_record, epoch_of, naive_utc, run_history
 from coordinator.service.setup import (
     BOFactory,
@@ -105,6 +110,7 @@ class _AskResult:
     n: int
     proposals: list[Any] | None
     error: str | None = None
+    engine: Any = None  # the engine after the ask, restored from a proposal process's answer
 
 
 _STOP = object()
@@ -126,10 +132,17 @@ class CampaignState:
 @dataclass(frozen=True)
 class CoordinatorConfig:
     """Knobs of the service loop. ``job_timeout_margin_s`` is added to each evaluation's time
-    limit to give the job's lease; ``proposal_threads`` compute asks."""
+    limit to give the job's lease; ``proposal_procs`` child processes compute asks
+    (:mod:`coordinator.service.proposals`), or with ``proposal_procs = 0`` the loop's own
+    ``proposal_threads`` do (one core at most: the GIL)."""
 
     job_timeout_margin_s: float = 30.0
     proposal_threads: int = 1
+    #: proposal processes (0: asks on ``proposal_threads`` threads of this process); ``farm
+    #: coordinator`` defaults to min(4, cores)
+    proposal_procs: int = 0
+    #: an ask not answered by its proposal process within this time is recomputed in a new one
+    proposal_timeout_s: float = 120.0
     poll_s: float = 0.1
     #: results told to the BO engines are written in one transaction per loop step (at most
     #: this many per transaction; ``1`` writes each one at once, as before)
@@ -180,6 +193,14 @@ class Coordinator:
         self._updates: list[Future[None]] = []  # developmental memory updates in progress
         self._asking_points = 0
         self._executor = ThreadPoolExecutor(max_workers=config.proposal_threads, thread_name_prefix="bofarm-propose")
+        self._pool: ProposalPool | None = None
+        if config.proposal_procs > 0:
+            self._pool = ProposalPool(
+                config.proposal_procs,
+                self._pool_result,
+                restore=restore_ref(bo_restore),
+                timeout_s=config.proposal_timeout_s,
+            )
         # set-ups may load PointNet and compute features (seconds): their own thread, so that
         # they never hold up the asks of running runs
         self._setup_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="bofarm-setup")
@@ -207,6 +228,8 @@ class Coordinator:
         # next set-up that needs it, but the memory should not depend on that)
         futures_wait(list(self._updates), timeout=60)
         self._executor.shutdown(wait=True, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.close()
         self._setup_executor.shutdown(wait=True, cancel_futures=True)
         self.control.close()
 
@@ -289,7 +312,7 @@ class Coordinator:
             elif isinstance(item, _AskResult):
                 self._asking_points -= item.n
                 ev: Event = (
-                    Proposed(item.proposals) if item.error is None else AskFailed(item.error)  # type: ignore[arg-type]
+                    Proposed(item.proposals, bo=item.engine) if item.error is None else AskFailed(item.error)  # type: ignore[arg-type]
                 )
                 self._feed(item.run_id, ev)
             else:
@@ -340,7 +363,10 @@ class Coordinator:
                 self._submit_job(m, cmd)
             elif isinstance(cmd, Ask):
                 self._asking_points += cmd.n
-                self._executor.submit(self._do_ask, cmd)
+                if self._pool is not None:
+                    self._pool_ask(cmd)
+                else:
+                    self._executor.submit(self._do_ask, cmd)
             elif isinstance(cmd, Setup):
                 self._setup_executor.submit(self._do_setup, cmd.spec)
             elif isinstance(cmd, Record):
@@ -381,6 +407,21 @@ class Coordinator:
         except Exception as e:  # noqa: BLE001 - any failure of the engine aborts that run only
             log.exception("ask of run %s failed", cmd.run_id)
             self.inbox.put(_AskResult(cmd.run_id, cmd.n, None, f"{type(e).__name__}: {e}"))
+
+    def _pool_ask(self, cmd: Ask) -> None:
+        """On the loop: the engine's snapshot to a proposal process (the answer comes back
+        through :meth:`_pool_result`)."""
+        assert self._pool is not None  # noqa: S101
+        try:
+            before = [int(p.iteration) for p in pending_proposals(cmd.bo)]
+            self._pool.submit(cmd.run_id, cmd.n, cmd.bo.to_state(), before)
+        except Exception as e:  # noqa: BLE001 - an engine that cannot snapshot aborts that run only
+            log.exception("ask of run %s could not be sent to a proposal process", cmd.run_id)
+            self.inbox.put(_AskResult(cmd.run_id, cmd.n, None, f"{type(e).__name__}: {e}"))
+
+    def _pool_result(self, res: PoolResult) -> None:
+        """On a proposal pool thread: the answer to the inbox."""
+        self.inbox.put(_AskResult(res.key, res.n, res.proposals, res.error, engine=res.engine))
 
     def _do_setup(self, spec: RunSpec) -> None:
         """On the set-up executor: :func:`~coordinator.service.setup.set_up_run`, result to the inbox."""

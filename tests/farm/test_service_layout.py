@@ -16,9 +16,10 @@ PKG = Path(service.__file__).resolve().parent
 ALLOWED: dict[str, set[str]] = {
     "objects": set(),
     "recording": set(),
+    "proposals": set(),
     "setup": {"objects"},
     "control": {"recording"},
-    "loop": {"control", "objects", "recording", "setup"},
+    "loop": {"control", "objects", "proposals", "recording", "setup"},
     "process": {"control", "loop", "objects", "setup"},
 }
 
