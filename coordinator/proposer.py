@@ -6,7 +6,8 @@ each request ``{"v", "id", "n", "state"}`` on stdin restores the engine from ``s
 function named by ``--restore``), calls ``ask(n)`` and writes ``{"v", "id", "ok": true,
 "iterations", "state", "cpu_s"}`` (the engine's snapshot after the ask), or ``{"v", "id", "ok":
 false, "error", "cpu_s"}`` when the engine raised. It exits at the end of its stdin (the
-coordinator closed it or died). Kept apart from ``coordinator.service`` so that the child imports
+coordinator closed it or died); SIGINT and SIGTERM are ignored (they are meant for the
+coordinator), SIGKILL ends it. Kept apart from ``coordinator.service`` so that the child imports
 only the engine.
 """
 
@@ -61,7 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="bofarm proposal process (started by the coordinator)")
     ap.add_argument("--restore", required=True, help="module:qualname of the BO snapshot restore function")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the coordinator, which closes us
+    # Ctrl-C (the terminal's process group) and systemd's SIGTERM (the unit's cgroup) are meant for
+    # the coordinator, which then closes our stdin: we exit at its end of file
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     wire = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)  # anything printed goes to stderr, never onto the wire
     sys.stdout = sys.stderr

@@ -190,11 +190,17 @@ class ProposalPool:
 
     def close(self) -> None:
         """Stop the slot threads and the children (an ask in progress is dropped). Idempotent."""
+        if self._closing.is_set():
+            return
         self._closing.set()
         for _ in self._slots:
             self._jobs.put(_STOP)
         for s in list(self._slots):
             s.join(timeout=10)
+        st = self.stats
+        if st.started:
+            log.info("proposal processes: %d asks answered, %.2f s CPU in the asks (%.1f ms each), %d processes started, %d failures",
+                     st.asks, st.cpu_s, 1e3 * st.cpu_s / max(1, st.asks), st.started, st.failures)
 
     # -- used by the slots --------------------------------------------------------------------
     def _command(self) -> list[str]:
@@ -313,7 +319,7 @@ class _Slot(threading.Thread):
         self._stop_child(kill=True)
         try:
             self.proc = subprocess.Popen(  # noqa: S603 - our own interpreter and module
-                self.pool._command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=self.pool._child_env(), cwd=str(_ROOT)
+                self.pool._command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=self.pool._child_env()
             )
         except OSError as e:
             raise _ChildFault(f"cannot start a proposal process: {e}") from e
@@ -396,7 +402,7 @@ class _Slot(threading.Thread):
             elif p.stdin is not None:
                 p.stdin.close()  # end of file: the child exits
             try:
-                p.wait(timeout=5.0)
+                p.wait(timeout=2.0)  # an idle child exits at once; a busy one is killed
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait(timeout=5.0)
