@@ -6,6 +6,8 @@ instantly with a trivial deterministic score, and a fake BO engine that proposes
 (so no GP fit hides the loop's cost; the BO engine's own proposal time is benchmarked by the
 bo area). Prints: wall time, evaluations/s, per-evaluation loop cost, starvation (spread of
 progress across runs when half the evaluations are done), status-reply latency, memory.
+With the real BO engine, real worker slots and proposal processes: benchmarks/proposal_capacity.py;
+the memory writes with real BO snapshots alone: benchmarks/record_rate.py.
 
     python benchmarks/coordinator_capacity.py [--runs 1000] [--slots 100] [--budget 3,2,1]
 """

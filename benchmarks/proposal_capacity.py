@@ -107,6 +107,28 @@ def campaign_text(runs: int, budget: tuple[int, int, int], seed: int) -> str:
             f"batch_size: 1\nsim: {{time_limit_s: 60}}\nseed: {seed}\n")
 
 
+def infill_utilisation(rows: list[tuple[str, str, float, float | None]], slots: int, sleep_s: float) -> tuple[float, float, float]:
+    """``(utilisation, window_s, infill evaluations/s)`` from episodic rows ``(run_id, phase,
+    recorded at (epoch s), wall_s)``: busy slot-seconds / (slots x window) over the window in
+    which every run is in its infill phase (the last run's first infill evaluation starts it,
+    the first run's last one ends it; the whole infill span if that window is under 5 evaluation
+    times); an evaluation is busy from ``recorded - wall_s`` to ``recorded``."""
+    ev = [(r, ph, float(t) - float(w or 0.0), float(t)) for r, ph, t, w in rows]
+    inf = [e for e in ev if e[1] == "infill"]
+    if not inf:
+        raise ValueError("no infill evaluations: give the campaign an infill budget")
+    by_run: dict[str, list[tuple[float, float]]] = {}
+    for r, _, a, b in inf:
+        by_run.setdefault(r, []).append((a, b))
+    t_a = max(min(a for a, _ in v) for v in by_run.values())
+    t_b = min(max(b for _, b in v) for v in by_run.values())
+    if t_b - t_a < 5 * sleep_s:  # the runs never were all in infill at once: the whole span
+        t_a, t_b = min(e[2] for e in inf), max(e[3] for e in inf)
+    busy = sum(max(0.0, min(b, t_b) - max(a, t_a)) for _, _, a, b in ev)
+    rate = len(inf) / (max(e[3] for e in inf) - min(e[2] for e in inf))
+    return busy / (slots * (t_b - t_a)), t_b - t_a, rate
+
+
 def run_case(case: Case, seed: int, workdir: Path) -> Case:
     db, ep = workdir / f"cap-{case.slots}-{case.procs}.duckdb", free_tcp_endpoint()
     log = open(workdir / f"coordinator-{case.slots}-{case.procs}.log", "ab")  # noqa: SIM115
@@ -160,20 +182,8 @@ def run_case(case: Case, seed: int, workdir: Path) -> Case:
         _, rows, _ = store.query(
             "SELECT run_id, phase, epoch(created_at) AS t, wall_s FROM episodic ORDER BY created_at", 1_000_000)
     case.n_evals = len(rows)
-    ev = [(r, ph, float(t) - float(w or 0.0), float(t)) for r, ph, t, w in rows]
-    inf = [e for e in ev if e[1] == "infill"]
-    case.n_infill = len(inf)
-    by_run: dict[str, list[tuple[float, float]]] = {}
-    for r, _, a, b in inf:
-        by_run.setdefault(r, []).append((a, b))
-    t_a = max(min(a for a, _ in v) for v in by_run.values())
-    t_b = min(max(b for _, b in v) for v in by_run.values())
-    if t_b - t_a < 5 * case.sleep_s:  # the runs never were all in infill at once: the whole span
-        t_a, t_b = min(e[2] for e in inf), max(e[3] for e in inf)
-    busy = sum(max(0.0, min(b, t_b) - max(a, t_a)) for _, _, a, b in ev)
-    case.window_s = t_b - t_a
-    case.util = busy / (case.slots * case.window_s)
-    case.infill_rate = len(inf) / (max(e[3] for e in inf) - min(e[2] for e in inf))
+    case.n_infill = sum(1 for r in rows if r[1] == "infill")
+    case.util, case.window_s, case.infill_rate = infill_utilisation(rows, case.slots, case.sleep_s)
     return case
 
 
