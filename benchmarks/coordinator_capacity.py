@@ -9,7 +9,10 @@ progress across runs when half the evaluations are done), status-reply latency, 
 With the real BO engine, real worker slots and proposal processes: benchmarks/proposal_capacity.py;
 the memory writes with real BO snapshots alone: benchmarks/record_rate.py.
 
-    python benchmarks/coordinator_capacity.py [--runs 1000] [--slots 100] [--budget 3,2,1]
+    python benchmarks/coordinator_capacity.py [--runs 1000] [--slots 100] [--budget 3,2,1] [--snapshot-kib 12]
+
+``--snapshot-kib K`` pads the fake engine's snapshot to about K KiB of JSON (a real BORun's is
+12.6 KiB at 30 observations), so the memory writes cost what they cost with the real engine.
 """
 
 from __future__ import annotations
@@ -31,12 +34,31 @@ from shared.protocol_control import StatusRequest  # noqa: E402
 from tests.farm.fakes import FakeBO, FakeDispatcher  # noqa: E402
 
 
+class PaddedFakeBO(FakeBO):
+    """FakeBO whose snapshot carries ``pad`` extra floats (the size of a real BORun snapshot)."""
+
+    pad = 0
+
+    def to_state(self) -> dict:
+        st = super().to_state()
+        if self.pad:
+            st["pad"] = [0.123456789012345] * self.pad
+        return st
+
+    @classmethod
+    def from_state(cls, state: dict) -> PaddedFakeBO:
+        st = {k: v for k, v in state.items() if k != "pad"}
+        return super().from_state(st)  # type: ignore[return-value]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=1000)
     ap.add_argument("--slots", type=int, default=100)
     ap.add_argument("--budget", default="3,2,1", help="n_init,n_infill,n_final per run")
+    ap.add_argument("--snapshot-kib", type=float, default=0.0, help="pad each BO snapshot to about this size")
     args = ap.parse_args()
+    PaddedFakeBO.pad = int(args.snapshot_kib * 1024 / 18)  # ~18 bytes of JSON per float
     n_init, n_infill, n_final = (int(x) for x in args.budget.split(","))
     per_run = n_init + n_infill + n_final
     objs = [ObjectSpec(name=f"obj{i}", mass_kg=0.1, friction=0.5, mesh_sha256=f"{i:064x}") for i in range(10)]
@@ -47,8 +69,8 @@ def main() -> None:
             store,
             disp,
             resolver=ObjectResolver(store, use_catalogue=False, extra=objs),
-            bo_factory=lambda spec, space, sp: FakeBO(n_init, n_infill, n_final, seed=spec.bo_seed),
-            bo_restore=FakeBO.from_state,
+            bo_factory=lambda spec, space, sp: PaddedFakeBO(n_init, n_infill, n_final, seed=spec.bo_seed),
+            bo_restore=PaddedFakeBO.from_state,
         )
         runs_per_obj = args.runs // len(objs)
         text = (
@@ -80,10 +102,12 @@ def main() -> None:
                 assert len(rep.campaigns[0].runs) == n_runs
         wall = time.perf_counter() - t0
         n_rows = store.query("SELECT count(*) FROM episodic", 1)[1][0][0]
+        snap_kib = store.query("SELECT max(length(CAST(bo_state AS VARCHAR))) FROM runs", 1)[1][0][0] / 1024
         c.close()
         store.close()
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"runs {n_runs}, slots {args.slots}, evaluations {total} ({per_run} per run), cores {os.cpu_count()}")
+    print(f"runs {n_runs}, slots {args.slots}, evaluations {total} ({per_run} per run), cores {os.cpu_count()}, "
+          f"snapshot {snap_kib:.1f} KiB, load average {os.getloadavg()[0]:.2f}")
     print(f"submit (validate + store {n_runs} runs): {t_submit:.2f} s")
     print(f"campaign wall time: {wall:.1f} s -> {total / wall:.0f} evaluations/s")
     print(f"service loop time per evaluation (incl. DuckDB write + BO snapshot): {1e3 * loop_s / total:.2f} ms")
