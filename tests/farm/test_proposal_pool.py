@@ -152,3 +152,26 @@ def test_restore_functions_must_be_importable_by_name():
     assert restore_ref(default_bo_restore) == "coordinator.service.setup:default_bo_restore"
     with pytest.raises(ConfigError, match="proposal_procs = 0"):
         restore_ref(lambda st: st)
+
+
+class _JunkPool(ProposalPool):
+    """A pool whose children say they are ready, then answer every request with a non-JSON line."""
+
+    def _command(self) -> list[str]:
+        import sys
+
+        script = ("import sys\nprint('{\"v\": 1, \"ready\": true}', flush=True)\n"
+                  "for line in sys.stdin:\n    print('<html>not json</html>', flush=True)\n")
+        return [sys.executable, "-c", script]
+
+
+def test_a_process_that_answers_junk_lines_is_replaced_each_time_then_the_ask_fails():
+    q: queue.Queue = queue.Queue()
+    pool = _JunkPool(1, q.put, restore="coordinator.service.setup:default_bo_restore", max_failures=2)
+    try:
+        pool.submit("r", 1, infill_run().to_state(), [])
+        res = wait_result(q)
+    finally:
+        pool.close()
+    assert res.proposals is None and "not JSON" in res.error
+    assert pool.stats.started == 2 and pool.stats.failures == 2
