@@ -51,7 +51,6 @@ from coordinator.runmachine import (
     Finished,
     JobPoisoned,
     Proposed,
-    pending_proposals,
     Record,
     ResultArrived,
     Resumed,
@@ -64,6 +63,7 @@ from coordinator.runmachine import (
     Start,
     Started,
     SubmitJob,
+    pending_proposals,
 )
 from coordinator.scheduler import Candidate, Scheduler
 from coordinator.service.control import ControlHandler, ControlItem
