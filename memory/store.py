@@ -48,6 +48,7 @@ from memory.records import (
 )
 from memory.schema import CURRENT_VERSION, MIGRATIONS
 from shared.errors import (
+    MemoryLockedError,
     MemoryStoreError,
     QueryTimeoutError,
     ReadOnlyQueryError,
@@ -187,6 +188,8 @@ class MemoryStore:
         self._lock = threading.RLock()
         self._closed = False
         self._sandboxed = False
+        #: transactions committed by this store (the live copy refreshes only when it grew)
+        self.changes = 0
 
     # ------------------------------------------------------------------ open / close
     @classmethod
@@ -234,9 +237,11 @@ class MemoryStore:
                                        f"start again (nothing was left behind) ({e})") from e
             msg = str(e)
             if "lock" in msg.lower():
-                raise MemoryStoreError(
+                live = path.with_name(path.stem + ".live.duckdb")
+                hint = f"; or open its live copy {live}" if live.exists() and live != path else ""
+                raise MemoryLockedError(
                     f"{path} is held open by another process (DuckDB allows one writer and no "
-                    f"concurrent readers across processes): stop it or query through it. ({msg})"
+                    f"concurrent readers across processes): stop it or query through it{hint}. ({msg})"
                 ) from e
             raise MemoryStoreError(f"cannot open memory file {path}: {msg}") from e
         store = cls(conn, path, read_only)
@@ -337,6 +342,7 @@ class MemoryStore:
                 with self._translate(what):
                     yield
                     self._conn.execute("COMMIT")
+                self.changes += 1
             except BaseException:
                 try:
                     self._conn.execute("ROLLBACK")
@@ -999,6 +1005,32 @@ class MemoryStore:
                     raise ReadOnlyQueryError(
                         f"no table or view {name[:200]!r} in the memory (files and URLs cannot be read by "
                         f"a memory query); known: {sorted(rels)}")
+
+    def read_tables(self) -> tuple[dict[str, dict[str, Any]], dict[str, int]]:
+        """Every table of the memory, read in ONE ``READ ONLY`` transaction on a connection of its
+        own (a cursor: never the recording connection nor its lock, so recording goes on meanwhile):
+        ``({table: {column: numpy array}}, {sequence: last value})``. What the live copy and the
+        online backup write (:mod:`memory.live`): one consistent point in the file's history, so
+        no run is ever ahead of its evaluation rows. The tables are those of :meth:`relations`
+        (what ``farm query`` may read); the views are the schema's own."""
+        with self._lock:
+            self._check_open()
+            with self._translate("opening a snapshot connection"):
+                cur = self._conn.cursor()
+        try:
+            with self._translate("reading a snapshot of the memory"):
+                cur.execute("BEGIN TRANSACTION READ ONLY")
+                names = [n for n, kind in self._relations(cur).items() if kind == "table"]
+                tables = {n: cur.execute(f'SELECT * FROM "{n}"').fetchnumpy() for n in names}
+                seqs = {str(r[0]): int(r[1]) for r in cur.execute(
+                    "SELECT sequence_name, last_value FROM duckdb_sequences() "
+                    "WHERE database_name = current_database() AND last_value IS NOT NULL").fetchall()}
+        finally:
+            with contextlib.suppress(Exception):
+                cur.execute("ROLLBACK")
+            with contextlib.suppress(Exception):
+                cur.close()
+        return tables, seqs
 
     @property
     def _catalog(self) -> str:

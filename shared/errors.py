@@ -63,6 +63,11 @@ class MemoryStoreError(BofarmError):
     """The DuckDB memory could not be read or written."""
 
 
+class MemoryLockedError(MemoryStoreError):
+    """The memory file is held open by another process (a running coordinator): DuckDB lets no
+    other process open it. Read its live copy (docs/schema.md, "Live copy") or ask the coordinator."""
+
+
 class SchemaVersionError(MemoryStoreError):
     """The memory file has a schema version this code cannot use."""
 

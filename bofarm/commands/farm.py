@@ -249,6 +249,12 @@ def register(app: typer.Typer) -> None:
         query_timeout: Annotated[
             float, typer.Option("--query-timeout", min=0.1, max=3600, help="Seconds a `farm query` may run before it is stopped.")
         ] = 30.0,
+        live_copy_interval: Annotated[
+            float,
+            typer.Option("--live-copy-interval", min=0, max=3600,
+                         help="Seconds between refreshes of the live copy DB.live.duckdb any DuckDB client can open "
+                              "(0: none)."),
+        ] = 2.0,
         insecure: Annotated[
             bool,
             typer.Option(
@@ -262,7 +268,9 @@ def register(app: typer.Typer) -> None:
 
         It holds every queued campaign's BO runs and schedules their evaluations onto the
         workers' slots, until Ctrl-C / SIGTERM. Restarted on the same --db it resumes every
-        unfinished campaign where it stopped.
+        unfinished campaign where it stopped. While it runs, DB.live.duckdb beside the memory is a
+        read-only copy at most a few seconds behind that any DuckDB client, `farm report` and
+        `farm memory backup` can read.
 
         Closed by default: it listens on tcp/127.0.0.1:7447 only; to listen on the network give
         --security with mTLS or user/password (docs/security.md), or --insecure (warned).
@@ -308,6 +316,7 @@ def register(app: typer.Typer) -> None:
             dispatch_config=DispatchConfig(max_attempts=max_attempts),
             coordinator_config=CoordinatorConfig(
                 proposal_threads=proposal_threads, query_timeout_s=query_timeout, exposure=exposure),
+            live_copy_s=live_copy_interval or None,
         )
 
         def _stop(signum: int, frame: Any) -> None:

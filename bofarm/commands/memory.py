@@ -1,4 +1,4 @@
-"""CLI commands of the memory area: ``farm export`` and ``farm bounds``.
+"""CLI commands of the memory area: ``farm export``, ``farm bounds`` and ``farm memory backup``.
 
 Thin shells over :class:`memory.MemoryStore` and :mod:`coordinator.meta.bounds`; duckdb and
 numpy are imported inside the command functions.
@@ -45,6 +45,39 @@ def _parse_limits(items: list[str]) -> dict[str, tuple[float, float]]:
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the root app."""
+    mem_app = typer.Typer(name="memory", help="The memory file: online backups.", no_args_is_help=True)
+    app.add_typer(mem_app)
+
+    @mem_app.command("backup")
+    def backup(
+        dest: Annotated[Path, typer.Argument(metavar="DEST", help="The backup file to write (a memory file).")],
+        db: Annotated[Path, DB_OPTION] = Path("farm.duckdb"),
+        force: Annotated[bool, typer.Option("--force", help="Overwrite DEST if it exists.")] = False,
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    ) -> None:
+        """Back the memory up to DEST without stopping anything.
+
+        While a coordinator holds the file, its live copy (DB.live.duckdb, at most a few seconds
+        behind) is copied; otherwise the file is read in one read-only transaction. DEST appears
+        whole or not at all; start a coordinator on (a copy of) it to resume from that point.
+
+        Example: farm memory backup backups/farm-$(date +%F).duckdb --db farm.duckdb
+        """
+        import json
+
+        from memory.live import backup as do_backup
+
+        try:
+            info = do_backup(db, dest, overwrite=force)
+        except BofarmError as e:
+            raise _fail(e) from None
+        if as_json:
+            typer.echo(json.dumps({"dest": str(info.dest), "source": str(info.source), "age_s": round(info.age_s, 3),
+                                   "campaigns": info.campaigns, "runs": info.runs, "evaluations": info.evaluations}))
+            return
+        via = f" (its live copy {info.source}, {info.age_s:.0f} s old)" if info.source != db else ""
+        typer.echo(f"backed up {db}{via} to {dest}: {info.campaigns} campaign(s), {info.runs} run(s), "
+                   f"{info.evaluations} evaluation(s)")
 
     @app.command("export")
     def export(

@@ -28,7 +28,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Write the paper's figures (Fig. 5-7), tables (Table II, III) and tests for CAMPAIGN.
 
-        Reads the DuckDB memory only (read-only open: stop a coordinator that holds the file, or report from a copy).
+        Reads the DuckDB memory only (read-only). While a coordinator runs on it, reads its live copy (DB.live.duckdb, a few seconds behind) instead: no need to stop anything.
 
         Writes DIR/index.html tying together fig5_iterations.png, fig6_final_boxplot.png, fig7_paired_means.png, results.md/csv (Table III), bounds.md/csv (Table II), tests.md/csv, iterations.csv, runs.csv and report.json.
 
@@ -37,11 +37,13 @@ def register(app: typer.Typer) -> None:
         from rich.console import Console
 
         from coordinator.report import build_report
-        from memory import MemoryStore
+        from memory.live import open_readable
 
         err = Console(stderr=True, soft_wrap=True)
         try:
-            with MemoryStore.open(db, read_only=True) as mem:
+            with open_readable(db) as (mem, note):
+                if note:
+                    err.print(f"note: {note}", highlight=False)
                 rep = build_report(mem, campaign, out, seed=seed)
         except BofarmError as e:
             err.print(f"[bold red]error:[/] {e}", highlight=False)

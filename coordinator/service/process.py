@@ -37,6 +37,7 @@ class CoordinatorService:
         bo_factory: BOFactory = default_bo_factory,
         bo_restore: BORestore = default_bo_restore,
         meta: MetaLearner | None = None,
+        live_copy_s: float | None = 2.0,
     ) -> None:
         self.db = db
         self.transport = transport
@@ -51,6 +52,9 @@ class CoordinatorService:
         self._queryables: list[Any] = []
         self.hello: Any = None  # coordinator.hello.HelloServer (version skew refusals)
         self._thread: threading.Thread | None = None
+        #: seconds between refreshes of the live copy ``farm.live.duckdb`` (None: no live copy)
+        self.live_copy_s = live_copy_s
+        self.live_copy: Any = None  # memory.live.LiveCopy
 
     def start(self, *, background: bool = True) -> CoordinatorService:
         """Open everything, resume unfinished campaigns, start the loop (in a thread by default)."""
@@ -64,6 +68,10 @@ class CoordinatorService:
             self.store = MemoryStore.open(self.db)
             # user SQL arrives over the network: no files, URLs, extensions; configuration locked
             self.store.sandbox(memory_limit=self.coordinator_config.query_memory_limit)
+            if self.live_copy_s is not None:  # a copy any DuckDB client can open (docs/schema.md "Live copy")
+                from memory.live import LiveCopy
+
+                self.live_copy = LiveCopy(self.store, interval_s=self.live_copy_s).start()
             self.session = open_session(self.transport)
             from coordinator.hello import HelloServer
 
@@ -139,6 +147,9 @@ class CoordinatorService:
             except Exception:  # noqa: BLE001,S110
                 pass
             self.session = None
+        if self.live_copy is not None:
+            self.live_copy.close()  # a last copy of what the loop wrote, before the memory closes
+            self.live_copy = None
         if self.store is not None:
             self.store.close()
             self.store = None
