@@ -36,6 +36,7 @@ SecurityOpt = Annotated[
     ),
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON for scripts instead of tables.")]
+WideOpt = Annotated[bool, typer.Option("--wide", help="Full run ids and every column, whatever the terminal's width.")]
 TimeoutOpt = Annotated[float, typer.Option("--timeout", min=0.1, help="Seconds to wait for the coordinator's reply.")]
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
@@ -68,84 +69,146 @@ def _fail(message: str, code: int = 1) -> None:
 
 
 # --- rendering (pure functions of the replies) -------------------------------------------------
+#: narrower than this, tables take their compact layout (no progress bars, fewer columns)
+NARROW_BELOW = 100
+
+
 def _fmt(x: float | None, nd: int = 1) -> str:
     return "-" if x is None else f"{x:.{nd}f}"
 
 
-def render_campaigns(campaigns: list[CampaignInfo]) -> RenderableType:
+class Fit:
+    """A renderable that builds its table for the width it is given: ``build(narrow)`` with
+    ``narrow`` True below :data:`NARROW_BELOW` columns (unless ``wide``). Every table built here
+    folds a cell that does not fit onto the next line instead of cutting it with an ellipsis,
+    and gives its key columns (ids, objects, workers) the width of their longest value."""
+
+    def __init__(self, build: Any, wide: bool = False) -> None:
+        self.build, self.wide = build, wide
+
+    def __rich_console__(self, console: Any, options: Any) -> Any:
+        yield self.build(not self.wide and options.max_width < NARROW_BELOW)
+
+
+def _table(title: str | None, narrow: bool, **kw: Any) -> Any:
+    from rich import box
+    from rich.table import Table
+
+    if narrow:
+        return Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False, **kw)
+    return Table(title=title, **kw)
+
+
+def _key(t: Any, name: str, values: list[str], **kw: Any) -> None:
+    """A key column: never narrower than its longest value (folded only if the screen is)."""
+    t.add_column(name, min_width=max([len(name), *map(len, values)]), overflow="fold", **kw)
+
+
+def _col(t: Any, name: str, **kw: Any) -> None:
+    t.add_column(name, overflow="fold", **kw)
+
+
+def render_campaigns(campaigns: list[CampaignInfo], wide: bool = False) -> RenderableType:
+    """The campaigns table. Narrow: id, name, state, runs, evaluations with their percentage
+    (priority only when one is set); wide: also the submission time and a progress bar."""
     from datetime import datetime
 
     from rich.progress_bar import ProgressBar
-    from rich.table import Table
 
-    t = Table(title="campaigns", expand=False)
-    for col in ("id", "name", "state", "prio", "submitted", "runs done", "evaluations", "progress"):
-        t.add_column(col)
-    for c in campaigns:
-        total = max(c.planned_evaluations, 1)
-        t.add_row(
-            c.campaign_id,
-            c.name,
-            c.state,
-            str(c.priority),
-            datetime.fromtimestamp(c.created_at).strftime("%H:%M:%S"),
-            f"{c.n_done}/{c.n_runs}",
-            f"{c.evaluations}/{c.planned_evaluations}",
-            ProgressBar(total=total, completed=min(c.evaluations, total), width=24),
-        )
-    return t
+    def build(narrow: bool) -> Any:
+        t = _table("campaigns", narrow)
+        _key(t, "id", [c.campaign_id for c in campaigns], no_wrap=True)
+        _col(t, "name", ratio=None)
+        _col(t, "state", no_wrap=True)
+        with_prio = not narrow or any(c.priority for c in campaigns)
+        if with_prio:
+            _col(t, "prio", justify="right")
+        if not narrow:
+            _col(t, "submitted")
+        _col(t, "runs" if narrow else "runs done", justify="right", no_wrap=True)
+        _col(t, "evals" if narrow else "evaluations", justify="right", no_wrap=True)
+        if not narrow:
+            _col(t, "progress")
+        for c in campaigns:
+            total = max(c.planned_evaluations, 1)
+            evals = f"{c.evaluations}/{c.planned_evaluations}"
+            cells: list[Any] = [c.campaign_id, c.name, c.state]
+            if with_prio:
+                cells.append(str(c.priority))
+            if not narrow:
+                cells.append(datetime.fromtimestamp(c.created_at).strftime("%H:%M:%S"))
+            cells.append(f"{c.n_done}/{c.n_runs}")
+            if narrow:
+                cells.append(f"{evals} {100 * min(c.evaluations, total) // total:>3d}%")
+            else:
+                cells += [evals, ProgressBar(total=total, completed=min(c.evaluations, total), width=24)]
+            t.add_row(*cells)
+        return t
+
+    return Fit(build, wide)
 
 
-def render_runs(c: CampaignInfo) -> RenderableType:
-    """One row per run; the reasons of waiting/aborted runs are listed under the table."""
+def render_runs(c: CampaignInfo, wide: bool = False) -> RenderableType:
+    """One row per run; the reasons of waiting/aborted runs are listed under the table. Narrow:
+    the run's index, no progress bar (``evals`` says it); wide: the full run id and a bar."""
     from rich.console import Group
     from rich.progress_bar import ProgressBar
-    from rich.table import Table
     from rich.text import Text
 
-    t = Table(title=f"runs of {c.campaign_id}")
-    for col in ("run", "object", "cond.", "state", "evals", "best", "final", "source", "progress"):
-        t.add_column(col, no_wrap=True)
-    notes = []
-    for r in c.runs:
-        short = r.run_id.rsplit("/", 1)[-1]
-        state = r.phase if r.state in ("running", "asking", "ready") and r.phase else r.state
-        if r.message and r.state in ("waiting", "aborted"):
-            notes.append(f"{short}: {r.message}")
-        t.add_row(
-            short,
-            r.object_name,
-            r.condition,
-            state,
-            f"{r.iteration}/{r.total}" + (f" +{r.pending}" if r.pending else ""),
-            _fmt(r.best),
-            _fmt(r.final_mean),
-            r.source or "-",
-            ProgressBar(total=max(r.total, 1), completed=min(r.iteration, r.total), width=16),
-        )
-    if not notes:
+    def build(narrow: bool) -> Any:
+        t = _table(f"runs of {c.campaign_id}", narrow)
+        ids = [r.run_id.rsplit("/", 1)[-1] if narrow else r.run_id for r in c.runs]
+        _key(t, "run", ids, no_wrap=True, justify="right" if narrow else "left")
+        _key(t, "object", [r.object_name for r in c.runs], no_wrap=True)
+        _key(t, "cond.", [r.condition for r in c.runs], no_wrap=True)
+        _col(t, "state", no_wrap=True)
+        _col(t, "evals", justify="right", no_wrap=True)
+        _col(t, "best", justify="right", no_wrap=True)
+        _col(t, "final", justify="right", no_wrap=True)
+        _key(t, "source", [r.source or "-" for r in c.runs], no_wrap=True)
+        if not narrow:
+            _col(t, "progress")
+        notes = []
+        for r, shown in zip(c.runs, ids, strict=True):
+            state = r.phase if r.state in ("running", "asking", "ready") and r.phase else r.state
+            if r.message and r.state in ("waiting", "aborted"):
+                notes.append(f"{r.run_id.rsplit('/', 1)[-1]}: {r.message}")
+            cells: list[Any] = [
+                shown, r.object_name, r.condition, state,
+                f"{r.iteration}/{r.total}" + (f" +{r.pending}" if r.pending else ""),
+                _fmt(r.best), _fmt(r.final_mean), r.source or "-",
+            ]
+            if not narrow:
+                cells.append(ProgressBar(total=max(r.total, 1), completed=min(r.iteration, r.total), width=16))
+            t.add_row(*cells)
+        if not notes:
+            return t
+        return Group(t, *(Text(n, style="dim") for n in sorted(set(notes))[:20]))
+
+    return Fit(build, wide)
+
+
+def render_workers(workers: list[WorkerInfo], queued: int, wide: bool = False) -> RenderableType:
+    def build(narrow: bool) -> Any:
+        t = _table(f"workers ({queued} jobs queued)", narrow)
+        _key(t, "worker", [w.worker_id for w in workers], no_wrap=True)
+        for col in ("slots", "busy", "done", "failures"):
+            _col(t, col, justify="right")
+        _col(t, "last seen", justify="right", no_wrap=True)
+        for w in workers:
+            seen = "-" if w.last_seen_s is None else f"{w.last_seen_s:.0f} s ago"
+            t.add_row(w.worker_id, str(w.slots), str(w.busy), str(w.done), str(w.failures), seen)
         return t
-    return Group(t, *(Text(n, style="dim") for n in sorted(set(notes))[:20]))
+
+    return Fit(build, wide)
 
 
-def render_workers(workers: list[WorkerInfo], queued: int) -> RenderableType:
-    from rich.table import Table
-
-    t = Table(title=f"workers ({queued} jobs queued)")
-    for col in ("worker", "slots", "busy", "done", "failures", "last seen"):
-        t.add_column(col)
-    for w in workers:
-        seen = "-" if w.last_seen_s is None else f"{w.last_seen_s:.0f} s ago"
-        t.add_row(w.worker_id, str(w.slots), str(w.busy), str(w.done), str(w.failures), seen)
-    return t
-
-
-def render_status(reply: StatusReply) -> RenderableType:
+def render_status(reply: StatusReply, wide: bool = False) -> RenderableType:
     from rich.console import Group
 
-    parts: list[Any] = [render_campaigns(reply.campaigns)]
-    parts += [render_runs(c) for c in reply.campaigns if c.runs]
-    parts.append(render_workers(reply.workers, reply.queued_jobs))
+    parts: list[Any] = [render_campaigns(reply.campaigns, wide)]
+    parts += [render_runs(c, wide) for c in reply.campaigns if c.runs]
+    parts.append(render_workers(reply.workers, reply.queued_jobs, wide))
     from rich.text import Text
 
     if reply.memory_error:
@@ -156,7 +219,8 @@ def render_status(reply: StatusReply) -> RenderableType:
     return Group(*parts)
 
 
-def render_query(columns: list[str], rows: list[Any], fmt: str, truncated: bool) -> str | RenderableType:
+def render_query(columns: list[str], rows: list[Any], fmt: str, truncated: bool,
+                 wide: bool = False) -> str | RenderableType:
     import csv
     import io
     import json
@@ -169,14 +233,22 @@ def render_query(columns: list[str], rows: list[Any], fmt: str, truncated: bool)
         w.writerow(columns)
         w.writerows(rows)
         return buf.getvalue().rstrip("\n")
-    from rich.table import Table
+    cells = [["NULL" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)) for v in r] for r in rows]
+    numeric = [bool(rows) and all(isinstance(r[i], int | float) or r[i] is None for r in rows)
+               for i in range(len(columns))]
 
-    t = Table(caption=f"{len(rows)} rows" + (" (limited: use --limit for more)" if truncated else ""))
-    for col in columns:
-        t.add_column(col)
-    for r in rows:
-        t.add_row(*("NULL" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v)) for v in r))
-    return t
+    def build(narrow: bool) -> Any:
+        t = _table(None, narrow, caption=f"{len(rows)} rows" + (" (limited: use --limit for more)" if truncated else ""))
+        for i, col in enumerate(columns):
+            if numeric[i]:  # numbers are short: never folded
+                t.add_column(col, justify="right", no_wrap=True, min_width=len(col))
+            else:  # text: as wide as its longest short value, else folded (never cut with an ellipsis)
+                _key(t, col, [c[i] for c in cells if len(c[i]) <= 48])
+        for c in cells:
+            t.add_row(*c)
+        return t
+
+    return Fit(build, wide)
 
 
 # --- the demo ----------------------------------------------------------------------------------
@@ -388,10 +460,14 @@ def register(app: typer.Typer) -> None:
         interval: Annotated[float, typer.Option("--interval", min=0.2, help="Seconds between refreshes.")] = 2.0,
         connect: ConnectOpt = DEFAULT_CONNECT,
         json_out: JsonOpt = False,
+        wide: WideOpt = False,
         timeout: TimeoutOpt = 5.0,
         security: SecurityOpt = None,
     ) -> None:
         """Show campaigns, their runs (phase, iteration, best so far) and the workers.
+
+        Fits an 80-column terminal (below 100 columns: no progress bars, run numbers instead of
+        run ids); --wide shows everything, --json all of it for scripts.
 
         Example: farm status --watch
         """
@@ -411,10 +487,10 @@ def register(app: typer.Typer) -> None:
                 typer.echo(reply.model_dump_json())
                 return
             if not watch:
-                Console().print(render_status(reply))
+                Console().print(render_status(reply, wide))
                 return
             try:
-                with Live(render_status(reply), refresh_per_second=4) as live:
+                with Live(render_status(reply, wide), refresh_per_second=4) as live:
                     while True:
                         if json_out:
                             typer.echo(reply.model_dump_json())
@@ -422,7 +498,7 @@ def register(app: typer.Typer) -> None:
                             break
                         time.sleep(interval)
                         reply = client.request(req)
-                        live.update(render_status(reply))
+                        live.update(render_status(reply, wide))
             except KeyboardInterrupt:
                 pass
 
@@ -454,6 +530,7 @@ def register(app: typer.Typer) -> None:
     def list_(
         connect: ConnectOpt = DEFAULT_CONNECT,
         json_out: JsonOpt = False,
+        wide: WideOpt = False,
         timeout: TimeoutOpt = 5.0,
         security: SecurityOpt = None,
     ) -> None:
@@ -471,7 +548,7 @@ def register(app: typer.Typer) -> None:
         if json_out:
             typer.echo(reply.model_dump_json())
             return
-        Console().print(render_campaigns(reply.campaigns))
+        Console().print(render_campaigns(reply.campaigns, wide))
 
     @app.command()
     def query(
@@ -482,6 +559,7 @@ def register(app: typer.Typer) -> None:
         ] = None,
         fmt: Annotated[str, typer.Option("--format", "-f", help="table | csv | json")] = "table",
         limit: Annotated[int, typer.Option("--limit", "-n", min=1, max=100_000, help="At most this many rows.")] = 1000,
+        wide: WideOpt = False,
         connect: ConnectOpt = DEFAULT_CONNECT,
         timeout: TimeoutOpt = 30.0,
         security: SecurityOpt = None,
@@ -515,7 +593,7 @@ def register(app: typer.Typer) -> None:
 
             with MemoryStore.open(path, read_only=True) as store:
                 cols, rows, truncated = store.query(sql, limit)
-        out = render_query(cols, [list(r) for r in rows], fmt, truncated)
+        out = render_query(cols, [list(r) for r in rows], fmt, truncated, wide)
         if isinstance(out, str):
             typer.echo(out)
         else:
@@ -539,6 +617,7 @@ def register(app: typer.Typer) -> None:
         instances: Annotated[int, typer.Option("--instances", min=1, help="Objects in the heap.")] = 6,
         seed: Annotated[int, typer.Option("--seed")] = 1,
         json_out: JsonOpt = False,
+        wide: WideOpt = False,
     ) -> None:
         """Run a small meta-learning campaign on this machine, with live progress.
 
@@ -595,11 +674,11 @@ def register(app: typer.Typer) -> None:
                 cid = sub.campaign_id
                 req = StatusRequest(campaign_id=cid)
                 reply = client.request(req)
-                with Live(render_status(reply), console=console, refresh_per_second=4, transient=json_out) as live:
+                with Live(render_status(reply, wide), console=console, refresh_per_second=4, transient=json_out) as live:
                     while not reply.campaigns or reply.campaigns[0].state not in ("done", "cancelled"):
                         time.sleep(0.5)
                         reply = client.request(req)
-                        live.update(render_status(reply))
+                        live.update(render_status(reply, wide))
                 console.print()
                 res = client.request(
                     QueryRequest(
@@ -620,7 +699,7 @@ def register(app: typer.Typer) -> None:
             if json_out:
                 typer.echo(json.dumps({"campaign_id": cid, "elapsed_s": elapsed, "columns": res.columns, "rows": res.rows}))
             else:
-                console.print(render_query(res.columns, res.rows, "table", res.truncated))
+                console.print(render_query(res.columns, res.rows, "table", res.truncated, wide))
                 console.print(
                     f"done in {elapsed:.0f} s. Scores are success rates in % (mean of the final evaluations). "
                     "With so small a budget the difference between conditions is noisy: see docs/campaigns.md for "
