@@ -2,7 +2,8 @@
 client can open while the coordinator holds the file (DuckDB lets no other process open it).
 
 - :func:`write_snapshot` ``(store, dest)`` reads every table in one ``READ ONLY`` transaction
-  (:meth:`MemoryStore.read_tables`: a cursor, never the recording connection or its lock) and
+  (:meth:`MemoryStore.reading_snapshot`: a cursor, never the recording connection or its lock;
+  the rows pass as Arrow C streams, converted by DuckDB without the GIL) and
   writes them into a fresh memory file with the same schema (tables, views, sequences, migration
   history), next to ``dest``, then renames it over ``dest`` (``os.replace``): a reader opens the
   old file or the new one, never half of one. The copy is a bofarm memory itself: it opens with
@@ -121,32 +122,30 @@ def write_snapshot(store: MemoryStore, dest: str | Path, *, template: Path | Non
         with contextlib.suppress(OSError):
             mode = os.stat(store.path).st_mode & 0o777
     taken_at = time.time()
-    tables, sequences = store.read_tables()
     tmp = _tmp_beside(dest)
     rows: dict[str, int] = {}
     try:
         shutil.copyfile(template, tmp)
         con = duckdb.connect(str(tmp))  # a database of its own: the memory's sandbox is not involved
         try:
+            con.execute("SET threads = 1")  # the copy is not in a hurry; the coordinator's cores are
             have = {r[0] for r in con.execute(
                 "SELECT table_name FROM information_schema.tables WHERE table_type = 'BASE TABLE'").fetchall()}
-            extra = sorted(set(tables) - have)
-            if extra:
-                raise MemoryStoreError(f"the memory has tables this bofarm's schema lacks ({extra}); "
-                                       "upgrade bofarm before copying it")
-            con.execute("BEGIN TRANSACTION")
-            con.execute("DELETE FROM schema_version")
-            for name, cols in tables.items():
-                n = len(next(iter(cols.values()))) if cols else 0
-                rows[name] = n
-                if n == 0:
-                    continue
-                names = ", ".join(f'"{c}"' for c in cols)
-                con.register("_bofarm_snapshot_src", cols)
-                try:
-                    con.execute(f'INSERT INTO "{name}" ({names}) SELECT {names} FROM _bofarm_snapshot_src')
-                finally:
-                    con.unregister("_bofarm_snapshot_src")
+            with store.reading_snapshot() as (tables, sequences):
+                extra = sorted(set(tables) - have)
+                if extra:
+                    raise MemoryStoreError(f"the memory has tables this bofarm's schema lacks ({extra}); "
+                                           "upgrade bofarm before copying it")
+                con.execute("BEGIN TRANSACTION")
+                con.execute("DELETE FROM schema_version")
+                for name, stream in tables.items():
+                    names = ", ".join(f'"{c}"' for c in stream.columns)
+                    con.register("_bofarm_snapshot_src", stream)
+                    try:
+                        con.execute(f'INSERT INTO "{name}" ({names}) SELECT {names} FROM _bofarm_snapshot_src')
+                    finally:
+                        con.unregister("_bofarm_snapshot_src")
+                    rows[name] = int(con.execute(f'SELECT count(*) FROM "{name}"').fetchall()[0][0])
             for seq, last in sequences.items():
                 if last > 0:  # the copy's sequence goes on after the source's (a restored backup inserts)
                     con.execute(f"SELECT nextval('{seq.replace(chr(39), '')}') FROM range(?)", [last])

@@ -178,6 +178,18 @@ def _bounds_load(s: str | None) -> Bounds | None:
     return {k: (float(v[0]), float(v[1])) for k, v in json.loads(s).items()}
 
 
+class _TableStream:
+    """All rows of one table of an open read transaction, as an Arrow C stream (PyCapsule
+    interface) that another DuckDB database can scan; see :meth:`MemoryStore.reading_snapshot`."""
+
+    def __init__(self, cur: duckdb.DuckDBPyConnection, table: str) -> None:
+        self._cur, self.table = cur, table
+        self.columns: list[str] = list(cur.sql(f'SELECT * FROM "{table}" LIMIT 0').columns)
+
+    def __arrow_c_stream__(self, requested_schema: object | None = None) -> object:
+        return self._cur.sql(f'SELECT * FROM "{self.table}"').__arrow_c_stream__(requested_schema)
+
+
 class MemoryStore:
     """The long-term memory in one DuckDB file. Create with :meth:`open`, not the constructor."""
 
@@ -1006,13 +1018,16 @@ class MemoryStore:
                         f"no table or view {name[:200]!r} in the memory (files and URLs cannot be read by "
                         f"a memory query); known: {sorted(rels)}")
 
-    def read_tables(self) -> tuple[dict[str, dict[str, Any]], dict[str, int]]:
-        """Every table of the memory, read in ONE ``READ ONLY`` transaction on a connection of its
-        own (a cursor: never the recording connection nor its lock, so recording goes on meanwhile):
-        ``({table: {column: numpy array}}, {sequence: last value})``. What the live copy and the
-        online backup write (:mod:`memory.live`): one consistent point in the file's history, so
-        no run is ever ahead of its evaluation rows. The tables are those of :meth:`relations`
-        (what ``farm query`` may read); the views are the schema's own."""
+    @contextmanager
+    def reading_snapshot(self) -> Iterator[tuple[dict[str, _TableStream], dict[str, int]]]:
+        """One consistent point of the whole memory, for copying it: inside the ``with``, ONE
+        ``READ ONLY`` transaction on a connection of its own (a cursor: never the recording
+        connection nor its lock, so recording goes on meanwhile) is open, and this yields
+        ``({table: stream}, {sequence: last value})``. A stream is read by another DuckDB database
+        through the Arrow C stream interface (``con.register(name, stream)``: no pandas or
+        pyarrow, and DuckDB converts the rows without the GIL) and has ``columns``. What the live
+        copy and the online backup write (:mod:`memory.live`): no run is ever ahead of its rows.
+        The tables are those of :meth:`relations` (what ``farm query`` may read)."""
         with self._lock:
             self._check_open()
             with self._translate("opening a snapshot connection"):
@@ -1021,16 +1036,17 @@ class MemoryStore:
             with self._translate("reading a snapshot of the memory"):
                 cur.execute("BEGIN TRANSACTION READ ONLY")
                 names = [n for n, kind in self._relations(cur).items() if kind == "table"]
-                tables = {n: cur.execute(f'SELECT * FROM "{n}"').fetchnumpy() for n in names}
                 seqs = {str(r[0]): int(r[1]) for r in cur.execute(
                     "SELECT sequence_name, last_value FROM duckdb_sequences() "
                     "WHERE database_name = current_database() AND last_value IS NOT NULL").fetchall()}
+                streams = {n: _TableStream(cur, n) for n in names}
+            with self._translate("reading a snapshot of the memory"):
+                yield streams, seqs
         finally:
             with contextlib.suppress(Exception):
                 cur.execute("ROLLBACK")
             with contextlib.suppress(Exception):
                 cur.close()
-        return tables, seqs
 
     @property
     def _catalog(self) -> str:
