@@ -45,7 +45,7 @@ def _parse_limits(items: list[str]) -> dict[str, tuple[float, float]]:
 
 def register(app: typer.Typer) -> None:
     """Add this area's commands to the root app."""
-    mem_app = typer.Typer(name="memory", help="The memory file: online backups.", no_args_is_help=True)
+    mem_app = typer.Typer(name="memory", help="The memory file: online backups, exports.", no_args_is_help=True)
     app.add_typer(mem_app)
 
     @mem_app.command("backup")
@@ -57,9 +57,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Back the memory up to DEST without stopping anything.
 
-        While a coordinator holds the file, its live copy (DB.live.duckdb, at most a few seconds
-        behind) is copied; otherwise the file is read in one read-only transaction. DEST appears
-        whole or not at all; start a coordinator on (a copy of) it to resume from that point.
+        While a coordinator holds the file, its live copy (DB.live.duckdb, at most a few seconds behind) is copied; otherwise the file is read in one read-only transaction. DEST appears whole or not at all; start a coordinator on (a copy of) it to resume from that point.
 
         Example: farm memory backup backups/farm-$(date +%F).duckdb --db farm.duckdb
         """
@@ -79,6 +77,7 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"backed up {db}{via} to {dest}: {info.campaigns} campaign(s), {info.runs} run(s), "
                    f"{info.evaluations} evaluation(s)")
 
+    @mem_app.command("export")
     @app.command("export")
     def export(
         relation: Annotated[str, typer.Argument(help="Table or view, e.g. final_scores, episodic.")],
@@ -87,11 +86,18 @@ def register(app: typer.Typer) -> None:
         db: Annotated[Path, DB_OPTION] = Path("farm.duckdb"),
         force: Annotated[bool, typer.Option("--force", help="Overwrite OUT if it exists.")] = False,
     ) -> None:
-        """Export a table or view of the memory to Parquet or CSV (for pandas, R, ...)."""
-        from memory import MemoryStore
+        """Export a table or view of the memory to Parquet or CSV (for pandas, R, ...).
+
+        While a coordinator holds the file, exports from its live copy (DB.live.duckdb).
+        """
+        from rich.console import Console
+
+        from memory.live import open_readable
 
         try:
-            with MemoryStore.open(db, read_only=True) as mem:
+            with open_readable(db) as (mem, note):
+                if note:
+                    Console(stderr=True, soft_wrap=True).print(f"note: {note}", highlight=False)
                 n = mem.export(relation, out, fmt.value, overwrite=force)
         except BofarmError as e:
             raise _fail(e) from None
