@@ -3,7 +3,7 @@
 Run from the repository root (2 shared cores: use nice)::
 
     nice -n 15 .venv/bin/python benchmarks/live_copy.py                 # both parts, ~3 min CPU
-    nice -n 15 .venv/bin/python benchmarks/live_copy.py --evals 20000 --rounds 6
+    nice -n 15 .venv/bin/python benchmarks/live_copy.py recording --evals 20000 --rounds 4 --block-s 10
 
 - ``snapshot``: the time of one snapshot (``write_snapshot``: one read-only transaction, a fresh
   memory file, atomic rename) of memories of growing size, the file sizes, and, for comparison,
@@ -13,8 +13,9 @@ Run from the repository root (2 shared cores: use nice)::
   4 evaluations with their runs' BO snapshots (``record_evaluations``, ~3 KB of state each) on a
   memory pre-filled with ``--evals`` evaluations, for ``--block-s`` seconds per block, under
   three conditions per round, in a seeded random order within each round (paired): ``off`` (no
-  live copy), ``on`` (``LiveCopy`` at the default 2 s) and ``stress`` (0.25 s, load cap 1: a
-  snapshot as often as it can). Per block: batches/s and the median / p95 batch latency; per
+  live copy), ``on`` (``LiveCopy`` at the default 2 s, load cap 0.2) and ``stress`` (0.25 s,
+  load cap 1: a snapshot as often as it can). A block with a live copy starts after its first
+  copy (steady state, as in a running farm). Per block: batches/s and the median / p95 batch latency; per
   round the ratio to ``off`` of the same round.
 
 Writes benchmarks/results/live_copy.json.
@@ -136,9 +137,12 @@ def recording_part(n_pre: int, rounds: int, block_s: float, seed: int, tmp: Path
             for cond in rng.permutation(["off", "on", "stress"]):
                 lc = None
                 if cond == "on":
-                    lc = LiveCopy(mem, tmp / "rec.live.duckdb", interval_s=2.0).start()
+                    lc = LiveCopy(mem, tmp / "rec.live.duckdb", interval_s=2.0)
                 elif cond == "stress":
-                    lc = LiveCopy(mem, tmp / "rec.live.duckdb", interval_s=0.25, max_load=1.0).start()
+                    lc = LiveCopy(mem, tmp / "rec.live.duckdb", interval_s=0.25, max_load=1.0)
+                if lc is not None:  # steady state: the block starts after the first copy, as in a running farm
+                    lc.refresh(force=True)
+                    lc.start()
                 row = block(mem, filler, block_s)
                 if lc is not None:
                     lc.close(final=False)
@@ -162,8 +166,8 @@ def main() -> None:
     ap.add_argument("parts", nargs="*", default=["snapshot", "recording"])
     ap.add_argument("--sizes", default="1000,10000,50000", help="memory sizes (evaluations) of the snapshot part")
     ap.add_argument("--evals", type=int, default=20000, help="evaluations pre-filled in the recording part")
-    ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--block-s", type=float, default=4.0)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--block-s", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "live_copy.json"))
     a = ap.parse_args()
