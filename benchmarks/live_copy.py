@@ -5,8 +5,11 @@ Run from the repository root (2 shared cores: use nice)::
     nice -n 15 .venv/bin/python benchmarks/live_copy.py                 # both parts, ~3 min CPU
     nice -n 15 .venv/bin/python benchmarks/live_copy.py recording --evals 20000 --rounds 4 --block-s 10
 
-- ``snapshot``: the time of one snapshot (``write_snapshot``: one read-only transaction, a fresh
-  memory file, atomic rename) of memories of growing size, the file sizes, and, for comparison,
+- ``snapshot``: the time of one full snapshot (``write_snapshot``: one read-only transaction, a
+  fresh memory file, atomic rename; what ``farm memory backup`` does when no coordinator holds the
+  memory) and of the live copy's refresh after 100 new evaluations (``LiveCopy.refresh``: only
+  the new rows of the append-only tables, the small tables whole, a file copy, atomic rename) of
+  memories of growing size, the file sizes, and, for comparison,
   the same tables written as Parquet files (DuckDB ``EXPORT DATABASE`` from an unsandboxed
   connection of the copy: the other layout considered).
 - ``recording``: the coordinator's write path, in this process as in the coordinator: batches of
@@ -91,12 +94,20 @@ def snapshot_part(sizes: list[int], tmp: Path) -> list[dict]:
         db = tmp / f"m{n}.duckdb"
         with MemoryStore.open(db) as mem:
             add_object(mem, "src")
-            Filler(mem, 0).fill(n)
+            filler = Filler(mem, 0)
+            filler.fill(n)
             mem.sandbox()
             times = []
             for _ in range(3):
                 info = write_snapshot(mem, tmp / f"m{n}.live.duckdb", template=tpl)
                 times.append(info.seconds)
+            lc = LiveCopy(mem, tmp / f"m{n}.inc.duckdb")
+            first = lc.refresh(force=True)
+            inc = []
+            for _ in range(3):  # what the live copy does in a running farm: a refresh after some new results
+                mem.record_evaluations(filler.batch(100))
+                inc.append(lc.refresh().seconds)
+            lc.close(final=False)
         pq = tmp / f"pq{n}"
         c = duckdb.connect(str(tmp / f"m{n}.live.duckdb"), read_only=True)
         t0 = time.perf_counter()
@@ -104,6 +115,8 @@ def snapshot_part(sizes: list[int], tmp: Path) -> list[dict]:
         t_pq = time.perf_counter() - t0
         c.close()
         row = {"evaluations": n, "snapshot_s_median": statistics.median(times), "snapshot_s": times,
+               "live_first_s": first.seconds, "live_refresh_after_100_s_median": statistics.median(inc),
+               "live_refresh_after_100_s": inc,
                "memory_mb": db.stat().st_size / 1e6, "copy_mb": (tmp / f"m{n}.live.duckdb").stat().st_size / 1e6,
                "parquet_export_s_from_copy": t_pq,
                "parquet_mb": sum(p.stat().st_size for p in pq.iterdir()) / 1e6}

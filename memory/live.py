@@ -33,7 +33,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from shared.errors import MemoryStoreError
 
@@ -186,6 +186,80 @@ def copy_file(src: str | Path, dest: str | Path) -> float:
     return st.st_mtime
 
 
+#: tables the memory only ever appends to (no UPDATE, no DELETE): the live copy takes only
+#: their new rows (by row id; a count that does not add up reloads the table whole)
+APPEND_ONLY = frozenset({"episodic", "assets"})
+
+
+class _Mirror:
+    """The live copy's private memory file (kept open), brought up to date from one snapshot
+    of the memory by copying what changed: the rows the :data:`APPEND_ONLY` tables gained since
+    the last update, every other table whole (they are small: campaigns, runs, results, objects,
+    bounds). All in one transaction of the mirror, then checkpointed, so that its file is whole and
+    quiet between updates and can be copied as it is. Any failure: the mirror is thrown away and
+    rebuilt from the template at the next update."""
+
+    def __init__(self, directory: Path, template: Path) -> None:
+        import duckdb
+
+        self.path = directory / "mirror.duckdb"
+        shutil.copyfile(template, self.path)
+        self.con = duckdb.connect(str(self.path))
+        self.con.execute("SET threads = 1")  # the copy is not in a hurry; the coordinator's cores are
+        self.tables = {r[0] for r in self.con.execute(
+            "SELECT table_name FROM information_schema.tables WHERE table_type = 'BASE TABLE'").fetchall()}
+        self._copied: dict[str, tuple[int, int]] = {}  # table -> (rows, last row id) in the mirror
+        self._sequences: dict[str, int] = {}  # sequence -> last value in the mirror
+
+    def _insert(self, name: str, stream: Any) -> None:
+        names = ", ".join(f'"{c}"' for c in stream.columns)
+        self.con.register("_bofarm_snapshot_src", stream)
+        try:
+            self.con.execute(f'INSERT INTO "{name}" ({names}) SELECT {names} FROM _bofarm_snapshot_src')
+        finally:
+            self.con.unregister("_bofarm_snapshot_src")
+
+    def _count(self, name: str) -> int:
+        return int(self.con.execute(f'SELECT count(*) FROM "{name}"').fetchall()[0][0])
+
+    def update(self, store: MemoryStore) -> dict[str, int]:
+        """Bring the mirror to one snapshot of ``store``; return its row counts."""
+        copied = dict(self._copied)
+        with store.reading_snapshot() as (tables, sequences):
+            extra = sorted(set(tables) - self.tables)
+            if extra:
+                raise MemoryStoreError(f"the memory has tables this bofarm's schema lacks ({extra}); "
+                                       "upgrade bofarm before copying it")
+            self.con.execute("BEGIN TRANSACTION")
+            for name, stream in tables.items():
+                n_src, last_src = stream.count_and_last_rowid()
+                prev = copied.get(name)
+                if name in APPEND_ONLY and prev is not None and n_src >= prev[0] and last_src >= prev[1]:
+                    if last_src > prev[1]:
+                        self._insert(name, stream.after(prev[1]))
+                    if self._count(name) == n_src:
+                        copied[name] = (n_src, last_src)
+                        continue
+                    log.warning("live copy: %s did not add up (%d rows, %d in the memory); copying it whole",
+                                name, self._count(name), n_src)
+                self.con.execute(f'DELETE FROM "{name}"')
+                self._insert(name, stream)
+                copied[name] = (self._count(name), last_src)
+            for seq, last in sequences.items():
+                ahead = last - self._sequences.get(seq, 0)
+                if ahead > 0:  # the copy's sequence goes on after the source's (a restored backup inserts)
+                    self.con.execute(f"SELECT nextval('{seq.replace(chr(39), '')}') FROM range(?)", [ahead])
+                    self._sequences[seq] = last
+            self.con.execute("COMMIT")
+        self.con.execute("CHECKPOINT")
+        self._copied = copied
+        return {k: v[0] for k, v in copied.items()}
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.con.close()
+
+
 class LiveCopy:
     """Keeps a live copy of ``store`` at ``path`` (default :func:`live_path`), refreshed by a
     thread of its own (see the module docstring). :meth:`start`, :meth:`close`; :meth:`refresh`
@@ -210,6 +284,7 @@ class LiveCopy:
         self._dir: Path | None = None
         self._template: Path | None = None
         self._seen: int | None = None  # store.changes at the last snapshot
+        self._mirror: _Mirror | None = None
         #: the last snapshot written (None before the first)
         self.last: SnapshotInfo | None = None
         #: why the last refresh failed (None: it did not)
@@ -230,13 +305,39 @@ class LiveCopy:
         return self._template
 
     def refresh(self, *, force: bool = False) -> SnapshotInfo | None:
-        """Write a snapshot now when the memory changed since the last one (``force``: always);
+        """Write a copy now when the memory changed since the last one (``force``: always);
         return it (None: nothing changed). Raises :class:`MemoryStoreError`."""
+        import duckdb
+
         with self._lock:
             changes = self.store.changes
             if not force and self._seen == changes and self.path.exists():
                 return None
-            info = write_snapshot(self.store, self.path, template=self._ensure_template())
+            t0, taken_at = time.monotonic(), time.time()
+            mode = None
+            with contextlib.suppress(OSError):
+                mode = os.stat(self.store.path).st_mode & 0o777
+            if not self.path.parent.is_dir():
+                raise MemoryStoreError(f"directory {self.path.parent} of the live copy does not exist; create it")
+            tmp = _tmp_beside(self.path)
+            try:
+                if self._mirror is None:
+                    self._ensure_template()
+                    assert self._dir is not None and self._template is not None  # noqa: S101
+                    self._mirror = _Mirror(self._dir, self._template)
+                rows = self._mirror.update(self.store)
+                shutil.copyfile(self._mirror.path, tmp)
+                _publish(tmp, self.path, mode)
+            except (duckdb.Error, OSError, MemoryStoreError) as e:
+                if self._mirror is not None:  # rebuilt whole at the next refresh
+                    self._mirror.close()
+                    self._mirror = None
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+                if isinstance(e, MemoryStoreError):
+                    raise
+                raise MemoryStoreError(f"writing the live copy {self.path} failed: {e}") from e
+            info = SnapshotInfo(path=self.path, taken_at=taken_at, seconds=time.monotonic() - t0, rows=rows)
             self._seen = changes
             self.last = info
             self.snapshots += 1
@@ -272,6 +373,9 @@ class LiveCopy:
                     self.refresh()
                 except Exception as e:  # noqa: BLE001 - closing anyway
                     log.warning("the last refresh of the live copy %s failed: %s", self.path, e)
+        if self._mirror is not None:
+            self._mirror.close()
+            self._mirror = None
         if self._dir is not None:
             shutil.rmtree(self._dir, ignore_errors=True)
             self._dir = self._template = None

@@ -179,15 +179,29 @@ def _bounds_load(s: str | None) -> Bounds | None:
 
 
 class _TableStream:
-    """All rows of one table of an open read transaction, as an Arrow C stream (PyCapsule
-    interface) that another DuckDB database can scan; see :meth:`MemoryStore.reading_snapshot`."""
+    """All rows of one table of an open read transaction (or those after a row id), as an Arrow C
+    stream (PyCapsule interface) that another DuckDB database can scan; see
+    :meth:`MemoryStore.reading_snapshot`."""
 
-    def __init__(self, cur: duckdb.DuckDBPyConnection, table: str) -> None:
-        self._cur, self.table = cur, table
+    def __init__(self, cur: duckdb.DuckDBPyConnection, table: str, after_rowid: int | None = None) -> None:
+        self._cur, self.table, self.after_rowid = cur, table, after_rowid
         self.columns: list[str] = list(cur.sql(f'SELECT * FROM "{table}" LIMIT 0').columns)
 
+    def _sql(self) -> str:
+        where = "" if self.after_rowid is None else f" WHERE rowid > {int(self.after_rowid)}"
+        return f'SELECT * FROM "{self.table}"{where}'
+
     def __arrow_c_stream__(self, requested_schema: object | None = None) -> object:
-        return self._cur.sql(f'SELECT * FROM "{self.table}"').__arrow_c_stream__(requested_schema)
+        return self._cur.sql(self._sql()).__arrow_c_stream__(requested_schema)
+
+    def count_and_last_rowid(self) -> tuple[int, int]:
+        """``(rows, largest row id)`` of the whole table in this transaction (-1: empty)."""
+        n, last = self._cur.execute(f'SELECT count(*), coalesce(max(rowid), -1) FROM "{self.table}"').fetchall()[0]
+        return int(n), int(last)
+
+    def after(self, rowid: int) -> _TableStream:
+        """The rows with a larger row id (what an append-only table gained since ``rowid``)."""
+        return _TableStream(self._cur, self.table, rowid)
 
 
 class MemoryStore:

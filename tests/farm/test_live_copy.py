@@ -22,7 +22,7 @@ from shared.protocol_control import ControlClient, StatusRequest, SubmitRequest
 from tests.farm.test_resume import CAMPAIGN, N_EVALS, summary
 
 ROOT = Path(__file__).resolve().parents[2]
-EVALUATOR = "trivial:0.15"
+EVALUATOR = "trivial:0.4"  # slow enough that several copies are seen while it runs
 
 
 def farm_cli(*args: str) -> subprocess.CompletedProcess[str]:

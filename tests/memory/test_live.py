@@ -51,6 +51,22 @@ def differences(a: Path, b: Path) -> dict[str, int]:
         c.close()
 
 
+def differences_open(mem: MemoryStore, other: Path) -> dict[str, int]:
+    """:func:`differences` between an open (unsandboxed) store and a file, on the store's connection."""
+    c = mem._conn
+    c.execute(f"ATTACH '{other}' AS other (READ_ONLY)")
+    try:
+        names = [r[0] for r in c.execute(
+            "SELECT table_name FROM information_schema.tables WHERE table_catalog = current_database()").fetchall()]
+        out = {}
+        for t in names:
+            out[t] = sum(c.execute(f"SELECT count(*) FROM (SELECT * FROM {x}.{t} EXCEPT ALL SELECT * FROM {y}.{t})"
+                                   ).fetchall()[0][0] for x, y in (("main", "other"), ("other", "main")))
+        return out
+    finally:
+        c.execute("DETACH other")
+
+
 def test_live_path_is_beside_the_memory() -> None:
     assert live_path("/x/farm.duckdb") == Path("/x/farm.live.duckdb")
 
@@ -157,7 +173,7 @@ def test_a_failing_live_copy_never_reaches_the_writer(tmp_path: Path) -> None:
             if lc.error:
                 break
             threading.Event().wait(0.05)
-        assert lc.error and "does not exist" in lc.error
+        assert lc.error and ("does not exist" in lc.error or "No such file" in lc.error)
         mem.set_campaign_status("C1", "paused")  # the memory is written as before
         gone.mkdir()
         for _ in range(600):
@@ -231,3 +247,35 @@ def test_backup_while_another_process_holds_the_memory(tmp_path: Path) -> None:
     finally:
         release(child)
     assert all(n == 0 for n in differences(src, tmp_path / "b.duckdb").values())
+
+
+def test_live_copy_takes_only_new_rows_and_stays_equal_to_the_memory(tmp_path: Path) -> None:
+    src = filled(tmp_path / "farm.duckdb")
+    with MemoryStore.open(src) as mem:
+        lc = LiveCopy(mem, interval_s=60)
+        try:
+            lc.refresh()
+            synthetic.fill(mem, campaign_id="C2", n_runs=1)  # appends episodic rows, new runs, results
+            mem.set_campaign_status("C1", "paused")  # an update of a small table
+            synthetic.add_object(mem, "other")  # a new asset
+            mem.put_reduced_bounds(ReducedBoundsRecord(
+                object_name="other", method="paper", bounds={"p1": (0.0, 1.0)}, source_bounds={"p1": (-1.0, 1.0)},
+                source_runs=[], n_total=10, n_best=3, provenance={}, code_version="t"))
+            info = lc.refresh()
+            assert info is not None and info.rows["episodic"] == 210 and info.rows["assets"] == 2
+            diff = differences_open(mem, lc.path)
+            assert "episodic" in diff and all(n == 0 for n in diff.values()), diff
+            # a table that does not add up (rows gone: never done by bofarm) is copied whole
+            mem._conn.execute("DELETE FROM episodic WHERE campaign_id = 'C2'")
+            mem.changes += 1
+            info = lc.refresh()
+            assert info is not None and info.rows["episodic"] == 140
+            assert all(n == 0 for n in differences_open(mem, lc.path).values())
+            with MemoryStore.open(lc.path, read_only=True) as copy:
+                assert copy.get_campaign("C1").status == "paused"
+        finally:
+            lc.close()
+    with MemoryStore.open(lc.path) as copy:  # the sequence went on in the copy too
+        assert copy.put_reduced_bounds(ReducedBoundsRecord(
+            object_name="src", method="paper", bounds={"p1": (0.0, 1.0)}, source_bounds={"p1": (-1.0, 1.0)},
+            source_runs=[], n_total=10, n_best=3, provenance={}, code_version="t")) == 3
