@@ -21,7 +21,11 @@ Run from the repository root (2 shared cores: use nice)::
   copy (steady state, as in a running farm). Per block: batches/s and the median / p95 batch latency; per
   round the ratio to ``off`` of the same round.
 
-Writes benchmarks/results/live_copy.json.
+- ``dashboard`` (not in the default run): recording with the live copy on, paired without and
+  with ``farm dashboard`` (its own process) serving another process that fetches its pages,
+  as fast as it can or every ``--page-period`` seconds (a browser tab refreshes every 5 s).
+
+Writes benchmarks/results/live_copy.json (``--out``).
 """
 
 from __future__ import annotations
@@ -174,6 +178,71 @@ def recording_part(n_pre: int, rounds: int, block_s: float, seed: int, tmp: Path
     return {"pre_filled": n_pre, "evaluations_at_end": n_total, "blocks": res, "paired_vs_off": summary}
 
 
+FETCHER = """
+import sys, time, urllib.request
+base, n = sys.argv[1], 0
+t_end = time.time() + float(sys.argv[2])
+period = float(sys.argv[3])
+while time.time() < t_end:
+    t0 = time.time()
+    for path in ("", "campaign/B", "run/B/src/none/0"):
+        with urllib.request.urlopen(base + path, timeout=60) as r:
+            r.read()
+        n += 1
+    time.sleep(max(0.0, period - (time.time() - t0)))
+print(n)
+"""
+
+
+def dashboard_part(n_pre: int, rounds: int, block_s: float, seed: int, tmp: Path, period_s: float) -> dict:
+    """Recording with the live copy on, paired: without and with ``farm dashboard`` (its own
+    process) serving another process that fetches its pages (home, campaign with figures, run)
+    every ``period_s`` seconds (0: as fast as it can). A page never touches the coordinator's memory or lock: what this measures is the CPU
+    the dashboard takes from the machine."""
+    import re
+    import subprocess
+
+    rng = np.random.default_rng(seed)
+    db = tmp / "dash.duckdb"
+    res: dict[str, list[dict]] = {"copy": [], "copy+dashboard": []}
+    root = Path(__file__).resolve().parents[1]
+    with MemoryStore.open(db) as mem:
+        add_object(mem, "src")
+        filler = Filler(mem, seed)
+        filler.fill(n_pre)
+        mem.sandbox()
+        lc = LiveCopy(mem)
+        lc.refresh(force=True)
+        lc.start()
+        dash = subprocess.Popen([sys.executable, "-m", "bofarm", "dashboard", "--db", str(db), "--port", "0",  # noqa: S603
+                                 "--connect", ""], stderr=subprocess.PIPE, text=True, cwd=root)
+        try:
+            assert dash.stderr is not None
+            base = re.search(r"(http://127\.0\.0\.1:\d+/)", dash.stderr.readline()).group(1)
+            for r in range(rounds):
+                for cond in rng.permutation(list(res)):
+                    fetch = None
+                    if cond == "copy+dashboard":
+                        fetch = subprocess.Popen([sys.executable, "-c", FETCHER, base, str(block_s), str(period_s)],  # noqa: S603
+                                                 stdout=subprocess.PIPE, text=True)
+                    row = block(mem, filler, block_s)
+                    if fetch is not None:
+                        row["pages"] = int(fetch.communicate(timeout=120)[0].strip() or 0)
+                    row["round"] = r
+                    res[str(cond)].append(row)
+                    print(json.dumps({"cond": str(cond), **row}), flush=True)
+        finally:
+            dash.terminate()
+            dash.wait(timeout=30)
+            lc.close(final=False)
+    ratios = [res["copy+dashboard"][r]["batches_per_s"] / res["copy"][r]["batches_per_s"] for r in range(rounds)]
+    med = [res["copy+dashboard"][r]["median_ms"] / res["copy"][r]["median_ms"] for r in range(rounds)]
+    return {"pre_filled": n_pre, "blocks": res, "paired": {
+        "throughput_ratio_median": statistics.median(ratios), "throughput_ratios": ratios,
+        "median_latency_ratio_median": statistics.median(med),
+        "pages_per_s": [b["pages"] / block_s for b in res["copy+dashboard"]]}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("parts", nargs="*", default=["snapshot", "recording"])
@@ -182,6 +251,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--block-s", type=float, default=10.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--page-period", type=float, default=0.0,
+                    help="dashboard part: seconds between the fetcher's rounds of 3 pages (0: as fast as it can)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "live_copy.json"))
     a = ap.parse_args()
     out: dict = {"argv": sys.argv[1:]}
@@ -192,6 +263,9 @@ def main() -> None:
         if "recording" in a.parts:
             out["recording"] = recording_part(a.evals, a.rounds, a.block_s, a.seed, tmp)
             print(json.dumps(out["recording"]["paired_vs_off"], indent=1))
+        if "dashboard" in a.parts:
+            out["dashboard"] = dashboard_part(a.evals, a.rounds, a.block_s, a.seed, tmp, a.page_period)
+            print(json.dumps(out["dashboard"]["paired"], indent=1))
     Path(a.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {a.out}")
 

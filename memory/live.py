@@ -12,7 +12,10 @@ client can open while the coordinator holds the file (DuckDB lets no other proce
 - :class:`LiveCopy` keeps ``farm.live.duckdb`` (:func:`live_path`) beside ``farm.duckdb``: a
   thread that rewrites it when the memory changed, at most every ``interval_s`` seconds and never
   more than ``max_load`` of one core on average (the wait after a snapshot is at least
-  ``duration * (1 - max_load) / max_load``).
+  ``duration * (1 - max_load) / max_load``). Each refresh reads one snapshot the same way but
+  copies only what changed into a private mirror (``.farm.live.duckdb.work/``: the new rows of
+  the append-only tables, the small tables whole), then copies the mirror's file beside the live
+  copy and renames it over it.
 - :func:`copy_file` copies a closed DuckDB file (the live copy) to a backup atomically.
 
 The copy holds the memory's tables and views and nothing else: no DuckDB settings, secrets or
@@ -299,8 +302,12 @@ class LiveCopy:
         return self
 
     def _ensure_template(self) -> Path:
+        """The working directory beside the live copy (same file system as the memory: the mirror
+        is as large as the memory, more than a small /tmp may hold), with an empty memory in it."""
         if self._template is None:
-            self._dir = Path(tempfile.mkdtemp(prefix="bofarm-live-"))
+            self._dir = self.path.with_name(f".{self.path.name}.work")
+            shutil.rmtree(self._dir, ignore_errors=True)  # left by a coordinator that was killed
+            self._dir.mkdir()
             self._template = make_template(self._dir)
         return self._template
 

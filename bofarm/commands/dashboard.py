@@ -60,6 +60,7 @@ def register(app: typer.Typer) -> None:
         connect: Annotated[str, typer.Option("--connect", "-c", envvar="BOFARM_CONNECT", help="The coordinator, asked for the workers ('' : do not ask).")] = "tcp/127.0.0.1:7447",
         security: Annotated[Path | None, typer.Option("--security", envvar="BOFARM_SECURITY", help="Security config for --connect (docs/security.md).")] = None,
         refresh: Annotated[float, typer.Option("--refresh", min=1, max=3600, help="Seconds between the pages' refreshes.")] = 5.0,
+        nice: Annotated[int, typer.Option("--nice", min=0, max=19, help="Run this much nicer than the shell (the coordinator keeps the CPU).")] = 10,
     ) -> None:
         """A read-only web dashboard of the farm: campaigns and their progress, runs, figures, workers.
 
@@ -72,7 +73,11 @@ def register(app: typer.Typer) -> None:
         from coordinator.dashboard import Dashboard, make_server
         from shared.errors import BofarmError
 
+        import os
+
         err = Console(stderr=True, soft_wrap=True)
+        if nice and hasattr(os, "nice"):  # its figures cost CPU: under contention the coordinator comes first
+            os.nice(nice)
         sec = None
         if security is not None:
             from shared.security import SecurityConfig

@@ -249,6 +249,21 @@ def test_backup_while_another_process_holds_the_memory(tmp_path: Path) -> None:
     assert all(n == 0 for n in differences(src, tmp_path / "b.duckdb").values())
 
 
+def test_live_copy_holds_what_farm_query_reads_and_nothing_more(tmp_path: Path) -> None:
+    src = filled(tmp_path / "farm.duckdb")
+    os.chmod(src, 0o600)
+    with MemoryStore.open(src) as mem:
+        mem.sandbox()
+        lc = LiveCopy(mem)
+        lc.refresh()
+        lc.close()
+        relations = mem.relations()
+    with MemoryStore.open(lc.path, read_only=True) as copy:
+        assert copy.relations() == relations  # the same tables and views, no other
+        assert copy.query("SELECT count(*) FROM duckdb_databases() WHERE NOT internal")[1] == [(1,)]
+    assert os.stat(lc.path).st_mode & 0o777 == 0o600
+
+
 def test_live_copy_takes_only_new_rows_and_stays_equal_to_the_memory(tmp_path: Path) -> None:
     src = filled(tmp_path / "farm.duckdb")
     with MemoryStore.open(src) as mem:
