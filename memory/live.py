@@ -339,6 +339,7 @@ class LiveCopy:
                 if self._mirror is not None:  # rebuilt whole at the next refresh
                     self._mirror.close()
                     self._mirror = None
+                self._template = None  # and its directory made again (it may be what vanished)
                 with contextlib.suppress(OSError):
                     tmp.unlink()
                 if isinstance(e, MemoryStoreError):

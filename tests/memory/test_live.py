@@ -5,6 +5,7 @@ file. Real DuckDB files; the "held" case holds the file in a real child process.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -168,7 +169,11 @@ def test_a_failing_live_copy_never_reaches_the_writer(tmp_path: Path) -> None:
     gone.mkdir()
     with MemoryStore.open(src) as mem:
         lc = LiveCopy(mem, gone / "farm.live.duckdb", interval_s=0.05).start()
-        gone.rmdir()  # its directory vanishes: every refresh fails
+        for _ in range(600):  # the first copy, then its directory vanishes: every refresh fails
+            if lc.snapshots:
+                break
+            threading.Event().wait(0.05)
+        shutil.rmtree(gone)
         for _ in range(600):
             if lc.error:
                 break
@@ -260,7 +265,13 @@ def test_live_copy_holds_what_farm_query_reads_and_nothing_more(tmp_path: Path) 
         relations = mem.relations()
     with MemoryStore.open(lc.path, read_only=True) as copy:
         assert copy.relations() == relations  # the same tables and views, no other
-        assert copy.query("SELECT count(*) FROM duckdb_databases() WHERE NOT internal")[1] == [(1,)]
+    c = duckdb.connect(str(lc.path), read_only=True)
+    try:  # nothing else in the file: no other schema, macro or attached database
+        assert c.execute("SELECT count(*) FROM duckdb_databases() WHERE NOT internal").fetchall() == [(1,)]
+        assert c.execute("SELECT DISTINCT schema_name FROM duckdb_tables()").fetchall() == [("main",)]
+        assert c.execute("SELECT count(*) FROM duckdb_functions() WHERE NOT internal").fetchall() == [(0,)]
+    finally:
+        c.close()
     assert os.stat(lc.path).st_mode & 0o777 == 0o600
 
 
