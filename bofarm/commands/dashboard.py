@@ -94,6 +94,12 @@ def register(app: typer.Typer) -> None:
         h, p = srv.server_address[:2]
         url = f"http://{'[' + h + ']' if ':' in str(h) else h}:{p}/"
         err.print(f"dashboard of {db} on {url} (read-only; Ctrl-C stops)", highlight=False)
+        import signal
+
+        def _term(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt  # SIGTERM stops it as Ctrl-C does: its temporary figures are removed
+
+        signal.signal(signal.SIGTERM, _term)
         try:
             srv.serve_forever(poll_interval=0.5)
         except KeyboardInterrupt:
