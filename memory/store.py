@@ -48,6 +48,7 @@ from memory.records import (
 )
 from memory.schema import CURRENT_VERSION, MIGRATIONS
 from shared.errors import (
+    MemoryLockedError,
     MemoryStoreError,
     QueryTimeoutError,
     ReadOnlyQueryError,
@@ -216,6 +217,32 @@ def _bounds_load(s: str | None) -> Bounds | None:
     return {k: (float(v[0]), float(v[1])) for k, v in json.loads(s).items()}
 
 
+class _TableStream:
+    """All rows of one table of an open read transaction (or those after a row id), as an Arrow C
+    stream (PyCapsule interface) that another DuckDB database can scan; see
+    :meth:`MemoryStore.reading_snapshot`."""
+
+    def __init__(self, cur: duckdb.DuckDBPyConnection, table: str, after_rowid: int | None = None) -> None:
+        self._cur, self.table, self.after_rowid = cur, table, after_rowid
+        self.columns: list[str] = list(cur.sql(f'SELECT * FROM "{table}" LIMIT 0').columns)
+
+    def _sql(self) -> str:
+        where = "" if self.after_rowid is None else f" WHERE rowid > {int(self.after_rowid)}"
+        return f'SELECT * FROM "{self.table}"{where}'
+
+    def __arrow_c_stream__(self, requested_schema: object | None = None) -> object:
+        return self._cur.sql(self._sql()).__arrow_c_stream__(requested_schema)
+
+    def count_and_last_rowid(self) -> tuple[int, int]:
+        """``(rows, largest row id)`` of the whole table in this transaction (-1: empty)."""
+        n, last = self._cur.execute(f'SELECT count(*), coalesce(max(rowid), -1) FROM "{self.table}"').fetchall()[0]
+        return int(n), int(last)
+
+    def after(self, rowid: int) -> _TableStream:
+        """The rows with a larger row id (what an append-only table gained since ``rowid``)."""
+        return _TableStream(self._cur, self.table, rowid)
+
+
 class MemoryStore:
     """The long-term memory in one DuckDB file. Create with :meth:`open`, not the constructor."""
 
@@ -226,6 +253,8 @@ class MemoryStore:
         self._lock = threading.RLock()
         self._closed = False
         self._sandboxed = False
+        #: transactions committed by this store (the live copy refreshes only when it grew)
+        self.changes = 0
 
     # ------------------------------------------------------------------ open / close
     @classmethod
@@ -282,9 +311,11 @@ class MemoryStore:
                                        f"start again (nothing was left behind) ({e})") from e
             msg = str(e)
             if "lock" in msg.lower():
-                raise MemoryStoreError(
+                live = path.with_name(path.stem + ".live.duckdb")
+                hint = f"; or open its live copy {live}" if live.exists() and live != path else ""
+                raise MemoryLockedError(
                     f"{path} is held open by another process (DuckDB allows one writer and no "
-                    f"concurrent readers across processes): stop it or query through it. ({msg})"
+                    f"concurrent readers across processes): stop it or query through it{hint}. ({msg})"
                 ) from e
             raise MemoryStoreError(f"cannot open memory file {path}: {msg}") from e
         store = cls(conn, path, read_only)
@@ -385,6 +416,7 @@ class MemoryStore:
                 with self._translate(what):
                     yield
                     self._conn.execute("COMMIT")
+                self.changes += 1
             except BaseException:
                 try:
                     self._conn.execute("ROLLBACK")
@@ -1047,6 +1079,36 @@ class MemoryStore:
                     raise ReadOnlyQueryError(
                         f"no table or view {name[:200]!r} in the memory (files and URLs cannot be read by "
                         f"a memory query); known: {sorted(rels)}")
+
+    @contextmanager
+    def reading_snapshot(self) -> Iterator[tuple[dict[str, _TableStream], dict[str, int]]]:
+        """One consistent point of the whole memory, for copying it: inside the ``with``, ONE
+        ``READ ONLY`` transaction on a connection of its own (a cursor: never the recording
+        connection nor its lock, so recording goes on meanwhile) is open, and this yields
+        ``({table: stream}, {sequence: last value})``. A stream is read by another DuckDB database
+        through the Arrow C stream interface (``con.register(name, stream)``: no pandas or
+        pyarrow, and DuckDB converts the rows without the GIL) and has ``columns``. What the live
+        copy and the online backup write (:mod:`memory.live`): no run is ever ahead of its rows.
+        The tables are those of :meth:`relations` (what ``farm query`` may read)."""
+        with self._lock:
+            self._check_open()
+            with self._translate("opening a snapshot connection"):
+                cur = self._conn.cursor()
+        try:
+            with self._translate("reading a snapshot of the memory"):
+                cur.execute("BEGIN TRANSACTION READ ONLY")
+                names = [n for n, kind in self._relations(cur).items() if kind == "table"]
+                seqs = {str(r[0]): int(r[1]) for r in cur.execute(
+                    "SELECT sequence_name, last_value FROM duckdb_sequences() "
+                    "WHERE database_name = current_database() AND last_value IS NOT NULL").fetchall()}
+                streams = {n: _TableStream(cur, n) for n in names}
+            with self._translate("reading a snapshot of the memory"):
+                yield streams, seqs
+        finally:
+            with contextlib.suppress(Exception):
+                cur.execute("ROLLBACK")
+            with contextlib.suppress(Exception):
+                cur.close()
 
     @property
     def _catalog(self) -> str:
