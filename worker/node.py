@@ -55,6 +55,7 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -177,6 +178,18 @@ def done_result_bytes(job: Job, worker_id: str, slot: int, outcome_json: bytes) 
 
 
 # --- the slot process ---------------------------------------------------------------------------
+def _answer(query: Any, handler: Callable[[Any], None], what: str) -> None:
+    """Run a queryable's ``handler`` on ``query``; a bug in it is logged, never raised into the
+    Zenoh session, and the query is always dropped (its reply stream ended)."""
+    try:
+        handler(query)
+    except Exception:  # a bug here must not stall the session
+        log.exception("error answering %s", what)
+    finally:
+        with contextlib.suppress(Exception):
+            query.drop()
+
+
 def _die_with_parent() -> None:
     """Ask Linux to SIGKILL this process when its parent dies (best effort elsewhere)."""
     try:
@@ -577,13 +590,7 @@ class WorkerNode:
 
     # the fallback queryable: a get for a slot whose own queryable is not there
     def _on_query(self, query: Any) -> None:
-        try:
-            self._fallback(query)
-        except Exception:  # a bug here must not stall the session
-            log.exception("error answering a query")
-        finally:
-            with contextlib.suppress(Exception):
-                query.drop()
+        _answer(query, self._fallback, "a query")
 
     def _fallback(self, query: Any) -> None:
         key = str(query.key_expr)
@@ -617,13 +624,7 @@ class WorkerNode:
 
     # the fate queryable: the coordinator's question after a job's get ended without a reply
     def _on_fate(self, query: Any) -> None:
-        try:
-            self._answer_fate(query)
-        except Exception:  # a bug here must not stall the session
-            log.exception("error answering a fate query")
-        finally:
-            with contextlib.suppress(Exception):
-                query.drop()
+        _answer(query, self._answer_fate, "a fate query")
 
     def _answer_fate(self, query: Any) -> None:
         """Reply the TIMEOUT result of a job this process killed at its time limit; otherwise no

@@ -240,6 +240,20 @@ def _segment(smoothed: np.ndarray, r: int, c: int, reach_px: float, win_px: floa
     return (r0, r1, c0, c1), sub, seg, seg & (d2 <= win_px * win_px)
 
 
+def _peak_window(smoothed: np.ndarray, geo: ImageGeometry, xw: np.ndarray, yw: np.ndarray, r: int, c: int,
+                 reach_px: float, win_px: float, params: GraspParams, rejected: list):
+    """Steps 3-4 of every pipeline version for peak ``(r, c)``: ``(crop, sub, seg, win, (cx, cy,
+    yaw))`` (:func:`_segment`, :func:`_window_axis`), or None with the peak added to
+    ``rejected`` when its grasp window is too small."""
+    crop, sub, seg, win = _segment(smoothed, r, c, reach_px, win_px, params.band_mm)
+    r0, r1, c0, c1 = crop
+    axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
+    if axis is None:
+        rejected.append((*geo.pixel_to_world(r, c), "window too small"))
+        return None
+    return crop, sub, seg, win, axis
+
+
 def _window_axis(px_x: np.ndarray, px_y: np.ndarray, params: GraspParams) -> tuple[float, float, float] | None:
     """Step 4 of both pipeline versions, from the grasp window's pixel centres (mm, world):
     ``(cx, cy, yaw)`` — its centroid and the closing axis (across its principal axis, turned by
@@ -280,12 +294,10 @@ def detect(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) -> De
     for r, c in kept:
         top = float(smoothed[r, c])
         # the band is only needed around the peak
-        (r0, r1, c0, c1), sub, _, win = _segment(smoothed, r, c, win_px, win_px, params.band_mm)
-        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
-        if axis is None:
-            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
+        found = _peak_window(smoothed, geo, xw, yw, r, c, win_px, win_px, params, rejected)
+        if found is None:
             continue
-        cx, cy, yaw = axis
+        _, sub, _, win, (cx, cy, yaw) = found
         grasp = top - params.depth_mm
         tip = max(grasp - PAD_HALF_MM, 2.0)
         limit = tip + params.collision_tol_mm
@@ -379,12 +391,10 @@ def detect_v3(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
     rejected: list[tuple[float, float, str]] = []
     for r, c in kept:
         top = float(smoothed[r, c])
-        (r0, r1, c0, c1), sub, seg, win = _segment(smoothed, r, c, reach_px, win_px, params.band_mm)
-        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
-        if axis is None:
-            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
+        found = _peak_window(smoothed, geo, xw, yw, r, c, reach_px, win_px, params, rejected)
+        if found is None:
             continue
-        cx, cy, yaw = axis
+        (r0, r1, c0, c1), sub, seg, win, (cx, cy, yaw) = found
         grasp = top - params.depth_mm
         tip = max(grasp - PAD_HALF_MM, 2.0)
         # move towards the segment's centroid (the object's centre of mass, as seen from above,
@@ -493,12 +503,10 @@ def detect_v4(height_mm: np.ndarray, geo: ImageGeometry, params: GraspParams) ->
     cands: list[Candidate] = []
     rejected: list[tuple[float, float, str]] = []
     for r, c in kept:
-        (r0, r1, c0, c1), sub, seg, win = _segment(smoothed, r, c, reach_px, win_px, params.band_mm)
-        axis = _window_axis(xw[r0:r1, c0:c1][win], yw[r0:r1, c0:c1][win], params)
-        if axis is None:
-            rejected.append((*geo.pixel_to_world(r, c), "window too small"))
+        found = _peak_window(smoothed, geo, xw, yw, r, c, reach_px, win_px, params, rejected)
+        if found is None:
             continue
-        wx, wy, yaw0 = axis
+        (r0, r1, c0, c1), sub, seg, win, (wx, wy, yaw0) = found
         lsub = light[r0:r1, c0:c1]
         top = float(lsub[win].max())
         grasp = top - params.depth_mm
