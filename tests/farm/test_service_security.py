@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import signal
 import subprocess
 import sys
 import time
 
 import pytest
+
+from tests.environment import need_openssl
 import yaml
 from typer.testing import CliRunner
 
@@ -21,7 +22,9 @@ from coordinator.demo import stop_process, subprocess_env
 from shared.errors import TransportError
 from shared.transport import free_tcp_endpoint
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+@pytest.fixture(autouse=True)
+def _openssl() -> None:
+    need_openssl()
 
 
 def cli(*args):

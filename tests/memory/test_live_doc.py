@@ -47,6 +47,5 @@ def test_duckdb_example(live_dir: Path) -> None:
 
 
 def test_pandas_example(live_dir: Path) -> None:
-    pytest.importorskip("pandas")
     out = run(block("pandas"), live_dir)
     assert "C1/src/default/0" in out or "run_id" in out

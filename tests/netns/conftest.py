@@ -6,6 +6,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from tests.environment import skip_unless_ci
 from tests.netns.netlab import NetLab, unavailable_reason
 
 
@@ -13,7 +14,7 @@ from tests.netns.netlab import NetLab, unavailable_reason
 def netns_available() -> None:
     reason = unavailable_reason()
     if reason is not None:
-        pytest.skip(f"network-namespace tests skipped: {reason}")
+        skip_unless_ci(f"network-namespace tests skipped: {reason}")
 
 
 @pytest.fixture()

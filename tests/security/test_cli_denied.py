@@ -5,13 +5,14 @@ token and says that access control most probably denied this identity."""
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+
+from tests.environment import need_openssl
 import yaml
 
 from coordinator.demo import stop_process, subprocess_env
@@ -19,7 +20,12 @@ from shared.security import create_certificates
 from shared.transport import free_tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command"), pytest.mark.timeout(120)]
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(autouse=True)
+def _openssl() -> None:
+    need_openssl()
 
 
 def _tls(pki: Path, me: str) -> dict:

@@ -51,7 +51,7 @@ def _strings(x: object) -> list[str]:
 
 @pytest.mark.parametrize("path", CONFIGS, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_example_configs_are_valid(path: Path, certs: Certs, tmp_path: Path) -> None:
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     doc = localise(path, certs, tmp_path)
     assert set(doc) == {"transport", "security"}, "an example has a transport: and a security: section"
     transport = TransportConfig(**doc["transport"])
@@ -76,7 +76,6 @@ def test_example_configs_are_valid(path: Path, certs: Certs, tmp_path: Path) -> 
 
 def test_access_control_example_end_to_end(certs: Certs, tmp_path: Path) -> None:
     """deploy/config/access-control as written (paths and host localised to loopback)."""
-    pytest.importorskip("zenoh")
     from shared import keys
     from shared.errors import NoReplyError
     from shared.security import get_or_explain

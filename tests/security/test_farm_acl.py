@@ -13,7 +13,6 @@ from typing import Any
 
 import pytest
 
-pytest.importorskip("zenoh")
 
 from coordinator.dispatch import DispatchConfig, Dispatcher, JobDone, JobSpec  # noqa: E402
 from shared.evaluation import EvalRequest, SimSettings  # noqa: E402

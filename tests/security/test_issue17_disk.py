@@ -1,7 +1,7 @@
 """Issue 17, findings 8 and 9: nothing shown that is not stored. A real coordinator and worker
 on a memory file on a small tmpfs that is filled mid-campaign (and at start).
 
-Needs root (mount); skipped otherwise."""
+Needs root (mount): skipped otherwise, failed under CI."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.environment import skip_unless_ci
 
 from coordinator.demo import start_worker, stop_process, subprocess_env
 from memory import MemoryStore
@@ -38,10 +40,7 @@ def tmpfs(tmp_path: Path) -> Iterator[Path]:
     mnt.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=16m", "tmpfs", str(mnt)], capture_output=True, text=True)
     if r.returncode != 0:
-        why = f"cannot mount a tmpfs here ({r.stderr.strip()}); needs root"
-        if os.environ.get("CI"):  # CI runs as root: the real full-disk path must run there
-            pytest.fail(why)
-        pytest.skip(why)
+        skip_unless_ci(f"cannot mount a tmpfs here ({r.stderr.strip()}); needs root")
     try:
         yield mnt
     finally:

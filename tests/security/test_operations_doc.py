@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_backup_and_restore_recipe(tmp_path: Path) -> None:
-    duckdb = pytest.importorskip("duckdb")
+    import duckdb
     doc = (ROOT / "docs" / "operations.md").read_text()
     m = re.search(r"<!-- backup:begin -->\n```sh\n(.*?)```\n<!-- backup:end -->", doc, re.S)
     assert m, "the backup block is missing from docs/operations.md"

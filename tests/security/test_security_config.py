@@ -159,7 +159,7 @@ def test_acl_policy_follows_issue_8() -> None:
 def test_acl_patterns_include_every_key_of_shared_keys() -> None:
     """Contract with shared.keys: each concrete farm key is inside the grant meant for it, and
     outside the grants of other identities (checked with Zenoh's own inclusion)."""
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
     from shared import keys
     from shared.security import DEFAULT_KEYS as L
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-zenoh = pytest.importorskip("zenoh")
+import zenoh
 
 from shared import keys  # noqa: E402
 from shared.errors import NoReplyError  # noqa: E402

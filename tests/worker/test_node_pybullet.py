@@ -16,8 +16,8 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 def test_pybullet_job_through_a_worker(tmp_path: Path) -> None:
-    catalogue = pytest.importorskip("shared.catalogue")
-    sim = pytest.importorskip("worker.sim")
+    from shared import catalogue
+    from worker import sim
     name = catalogue.names()[0]
     spec = catalogue.get(name)
     farm = Farm(tmp_path, DispatchConfig(max_attempts=1))
