@@ -14,6 +14,7 @@ from coordinator.service import Coordinator, CoordinatorConfig, ObjectResolver
 from memory import MemoryStore
 from shared.objects import ObjectSpec
 from shared.protocol_control import ControlClient
+from tests.farm.campaign_results import summary
 from tests.farm.fakes import FakeDispatcher
 from tests.farm.localfarm_client import run_campaign
 
@@ -28,15 +29,6 @@ sim: {time_limit_s: 20}
 seed: 5
 """
 N_EVALS = 4 * 12
-
-
-def summary(store, cid):
-    """Results and evaluations keyed by run suffix (campaign ids differ between campaigns)."""
-    res = sorted((r.run_id.rsplit("/", 1)[1], r.final_mean, tuple(r.final_scores), tuple(sorted(r.best_params.items())))
-                 for r in store.run_results() if r.campaign_id == cid)
-    ev = sorted((e.run_id.split("/", 1)[1], e.iteration, e.attempt_id, e.seed, e.score, tuple(sorted(e.params.items())))
-                for e in store.evaluations() if e.campaign_id == cid)
-    return res, ev
 
 
 def in_process_campaign(tmp_path, procs: int, kill_one: bool = False):

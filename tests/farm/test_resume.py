@@ -14,6 +14,7 @@ from memory import MemoryStore
 from shared.errors import TransportError
 from shared.protocol_control import ControlClient, ListRequest, QueryRequest, StatusRequest, SubmitRequest
 from shared.transport import free_tcp_endpoint
+from tests.farm.campaign_results import summary
 
 CAMPAIGN = """
 name: resume
@@ -55,15 +56,6 @@ def wait_for(fn, timeout_s, what):
 def ping(ep):
     with ControlClient(ep, timeout_s=5, connect_timeout_s=0.5) as c:
         return c.request(ListRequest()).ok
-
-
-def summary(store, cid):
-    """Results keyed by run suffix (campaign ids differ between the two campaigns)."""
-    res = sorted((r.run_id.rsplit("/", 1)[1], r.final_mean, tuple(r.final_scores), tuple(sorted(r.best_params.items())))
-                 for r in store.run_results() if r.campaign_id == cid)
-    ev = sorted((e.run_id.rsplit("/", 1)[1], e.iteration, e.attempt_id, e.seed, e.score, tuple(sorted(e.params.items())))
-                for e in store.evaluations() if e.campaign_id == cid)
-    return res, ev
 
 
 def test_sigkill_coordinator_and_restart_gives_the_same_results(tmp_path):
