@@ -9,7 +9,8 @@ Three hosts in namespaces the test creates (tests/netns/netlab.py, 10.213.0.x on
   a ``command:`` evaluator that takes 1.5 s (tests/netns/slow_eval.py), one slot each.
 
 While w1 is evaluating, its link is cut silently (``ip link set ... down`` on the switch side):
-the coordinator loses w1 after its lease and re-dispatches the job to w2; the link is restored
+the coordinator loses w1 after its lease and re-dispatches the job (to w2, or to w1 once it
+rejoins if w2 is still busy); the link is restored
 and w1 rejoins and serves again; the campaign completes, and after the coordinator has stopped
 the DuckDB file holds exactly runs x budget evaluations, one per (run, iteration), all OK.
 Finally the coordinator is restarted on the same file and both workers rejoin it by themselves.
@@ -174,6 +175,10 @@ def test_campaign_over_tls_survives_a_cut_worker_host(netlab: NetLab, tmp_path: 
         by_worker = dict(con.execute(
             "SELECT worker_id, count(*) FROM episodic WHERE campaign_id = ? GROUP BY ALL", [cid]).fetchall())
         n_runs = con.execute("SELECT count(*) FROM runs WHERE campaign_id = ?", [cid]).fetchone()[0]
+        cut_run, cut_iteration = cut_job.rsplit("/", 1)
+        cut_stored = con.execute(
+            "SELECT attempt_id, worker_id FROM episodic WHERE run_id = ? AND iteration = ?",
+            [cut_run, int(cut_iteration.split(".", 1)[0])]).fetchall()
     finally:
         con.close()
     # restart the coordinator on the same file: both workers (which kept retrying) rejoin
@@ -201,8 +206,12 @@ def test_campaign_over_tls_survives_a_cut_worker_host(netlab: NetLab, tmp_path: 
           f"starts w1 {len(s1)}, w2 {len(s2)}; after a coordinator restart both workers rejoined "
           f"{restart_rejoin_s:+.2f} s after it announced it was serving")
     assert (n, distinct, ok, n_runs) == (EXPECTED, EXPECTED, EXPECTED, RUNS), (n, distinct, ok, n_runs)
-    # the job cut on w1 was started again on w2 (a later attempt) and that is the stored one
-    assert [s for s in s2 if s[0] == cut_job and s[1] >= 2], (cut_job, s1, s2)
+    # the job cut on w1 was started again (a later attempt: on w2, or on w1 once it rejoined if w2
+    # was busy) and that later attempt is the stored one: one row (a re-dispatch is not a new
+    # evaluation of the iteration, so its record attempt id stays 0), by the worker that ran it
+    redone = [(s[1], w) for w, log in (("w1", s1), ("w2", s2)) for s in log if s[0] == cut_job and s[1] >= 2]
+    assert redone, (cut_job, s1, s2)
+    assert cut_stored == [(0, max(redone)[1])], (cut_job, cut_stored, s1, s2)
     # after rejoining, w1 served again (unless the campaign had no job left for it)
     assert [s for s in s1 if s[2] > t_up] or len(s1) + len(s2) - 1 == EXPECTED, (s1, s2)
     assert detect_s <= LEASE_S + 1.5
