@@ -122,7 +122,7 @@ def main() -> None:  # noqa: C901
     ap.add_argument("--report-only", action="store_true", help="summarise what OUT.jsonl holds, run nothing")
     ap.add_argument("--legacy", action="store_true",
                     help="the old default settings (SimSettings.legacy()) instead of today's SimSettings()")
-    ap.add_argument("--sim-version", type=int, default=None, help="simulator version (default: today's, 4)")
+    ap.add_argument("--sim-version", type=int, default=None, help="simulator version (default: today's)")
     ap.add_argument("--heldout", action="store_true",
                     help="also the held-out everyday parts (benchmarks/everyday_parts.py), reported as their own group")
     ap.add_argument("--retest", action="store_true",
@@ -312,6 +312,7 @@ def regime_table(done: dict, objects: list[str], S: dict[str, np.ndarray], args:
             "| object | group | random mean | median | zero sets | best | default | decile gap | retest ρ |",
             "|---|---|---|---|---|---|---|---|---|"]
     means = []
+    per_group: dict[str, list[dict[str, float]]] = {}
     for name in objects:
         y = S[name]
         y = y[~np.isnan(y)]
@@ -333,12 +334,29 @@ def regime_table(done: dict, objects: list[str], S: dict[str, np.ndarray], args:
             return " ✓" if ok else ""
 
         dm = float(np.mean(d)) if d else float("nan")
-        rows.append(f"| {name} | {'held-out' if E.is_part(name) else (C.get(name).family or 'catalogue')} | "
+        grp = _group(name)
+        per_group.setdefault(grp, []).append({"mean": mean, "zero": float(np.mean(y == 0)), "best": float(y.max()),
+                                              "default": dm, "gap": gap, "rho": rho})
+        rows.append(f"| {name} | {grp if E.is_part(name) else (C.get(name).family or 'catalogue')} | "
                     f"{mean:.1f}{mark(mean >= 40)} | {np.median(y):.1f} | {np.mean(y == 0):.0%}{mark(np.mean(y == 0) <= 0.10)} | "
                     f"{y.max():.0f}{mark(y.max() >= 85)} | {dm:.1f}{mark(dm >= 40)} | {gap:.0f}{mark(gap >= 40)} | "
                     + (f"{rho:.2f}{mark(rho >= 0.7)}" if not math.isnan(rho) else "n/a") + " |")
-    rows += ["", f"Median over objects of the random-set mean: {np.median(means):.1f} % (target ≥ 50 %)."]
+    rows += ["", f"Median over objects of the random-set mean: {np.median(means):.1f} % (target ≥ 50 %).", "",
+             "Per group: objects meeting each target (of the group's objects), and the median random-set mean.", "",
+             "| group | objects | median random mean | mean ≥ 40 | zero ≤ 10 % | best ≥ 85 | default ≥ 40 | "
+             "gap ≥ 40 | retest ρ ≥ 0.7 |", "|---|---|---|---|---|---|---|---|---|"]
+    for grp, ms in per_group.items():
+        def n(key: str, ok) -> str:
+            return f"{sum(1 for m in ms if ok(m[key]))}"
+        rows.append(f"| {grp} | {len(ms)} | {np.median([m['mean'] for m in ms]):.1f} | {n('mean', lambda v: v >= 40)} | "
+                    f"{n('zero', lambda v: v <= 0.10)} | {n('best', lambda v: v >= 85)} | {n('default', lambda v: v >= 40)} | "
+                    f"{n('gap', lambda v: v >= 40)} | {n('rho', lambda v: v >= 0.7)} |")
     return rows
+
+
+def _group(name: str) -> str:
+    """``catalogue``, or the held-out group of an everyday part."""
+    return f"held-out ({E.group(name)})" if E.is_part(name) else "catalogue"
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ draws every random choice (drop poses, depth noise, shakes) from ``numpy.random.
 from __future__ import annotations
 
 import logging
+import math
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,8 +32,15 @@ log = logging.getLogger(__name__)
 SIM_VERSION: int = SimSettings.model_fields["sim_version"].default
 
 
+#: version 5: a candidate within this distance (mm) of a grasp that failed since the heap last
+#: changed (a delivery, a drop or a shake) is not tried again; when every candidate is one, the
+#: bin is shaken (a failed close that moved nothing would otherwise repeat attempt after attempt)
+FAILED_GRASP_RADIUS_MM = 15.0
+#: version 5: how many failed grasp places the cell remembers
+FAILED_GRASP_MEMORY = 6
+
 #: each simulator version's grasp-detection pipeline
-PIPELINES = {2: detect, 3: detect_v3, 4: detect_v4}
+PIPELINES = {2: detect, 3: detect_v3, 4: detect_v4, 5: detect_v4}
 
 
 def evaluator_name(settings: SimSettings) -> str:
@@ -57,6 +66,7 @@ class BinPickingSim:
     def __init__(self, obj: ObjectSpec, mesh_file: Path, settings: SimSettings, seed: int,
                  deadline: float | None = None) -> None:
         self.settings = settings
+        self._failed: deque[tuple[float, float]] = deque(maxlen=FAILED_GRASP_MEMORY)
         self.assets = prepare_assets(Path(mesh_file), settings.max_convex_pieces,
                                      hull_vertex_budget=settings.hull_vertex_budget)
         check_fits_cell(obj.name, self.assets.extents_m)
@@ -76,6 +86,10 @@ class BinPickingSim:
 
     def close(self) -> None:
         self.world.close()
+
+    def _failed_here(self, cand) -> bool:
+        """Version 5: does ``cand`` lie where a grasp failed since the heap last changed?"""
+        return any(math.hypot(cand.x_mm - x, cand.y_mm - y) < FAILED_GRASP_RADIUS_MM for x, y in self._failed)
 
     def attempt(self, index: int, params: GraspParams) -> AttemptRecord:
         """One grasp attempt: image -> pipeline -> grasp -> bookkeeping (refill, shake).
@@ -106,12 +120,24 @@ class BinPickingSim:
             if cand is None:
                 why = "no peak in the search radius" if not det.rejected else f"{len(det.rejected)} peaks rejected ({det.rejected[0][2]})"
                 w.shake()
+                self._failed.clear()
                 return done(AttemptStatus.NO_CANDIDATE, why)
+            v5 = self.settings.sim_version >= 5
+            candidates = [c for c in det.candidates if not self._failed_here(c)] if v5 else list(det.candidates)
+            if not candidates:
+                w.shake()
+                self._failed.clear()
+                return done(AttemptStatus.NO_CANDIDATE, f"every candidate ({len(det.candidates)}) lies where a grasp "
+                            "just failed: bin shaken")
             if v3:
-                res = execute_grasp(w, det.candidates, params.grip_force_n, w.friction_with_fingers(),
-                                    pivot=self.settings.sim_version >= 4)
+                res = execute_grasp(w, candidates, params.grip_force_n, w.friction_with_fingers(),
+                                    pivot=self.settings.sim_version >= 4, force_squeeze=v5)
             else:
                 res = w.execute_grasp(cand, params.grip_force_n)
+            if v5 and res.status == "missed":
+                self._failed.extend(res.failed_at_mm)
+            elif v5:
+                self._failed.clear()
             if res.status == "delivered" and res.body is not None:
                 w.release_to_deposit(res.body)  # counted; then it goes back as the refill below
             w.park()

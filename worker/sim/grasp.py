@@ -56,6 +56,11 @@ GUARD_PUSH_N = 8.0  # N of upward push on the gripper that stops the descent
 MAX_TRIES = 3  # candidates of one image tried when descents are aborted
 CLOSE_SPEED = 0.4  # m/s per finger
 CLOSE_TIME = 0.2  # s: the longest close
+APPROACH_GAP_MM = 8.0  # version 5: the fast close stops this far outside the seen cross-section
+APPROACH_SPEED = 0.1  # m/s per finger: version 5's last few millimetres of the close
+APPROACH_TIME = 0.6  # s: the longest slow close (version 5)
+SQUEEZE_SUBSTEPS = 4  # version 5: physics substeps per step while the fingers squeeze
+SQUEEZE_SOLVER_ITERATIONS = 50  # version 5: solver iterations while the fingers squeeze
 SQUEEZE_TIME = 0.06  # s of squeezing after both fingers touch
 SQUEEZE_AVG = 0.03  # s: the grip is averaged over the end of the squeeze
 MIN_PAD_SHARE = 0.25  # each finger must push with at least this share of p2
@@ -249,14 +254,14 @@ def _descend(world: BinWorld, cand: Candidate, orn) -> tuple[list[float], bool] 
 
 def _close(world: BinWorld, force_n: float, axis: np.ndarray) -> tuple[int, Squeeze] | str:
     """Close with ``force_n`` per finger and squeeze (closing ``axis``, unit, world); the
-    grasped body and its grip, or why not."""
+    grasped body and its grip, or why not (versions 3 and 4: the velocity motor, force-limited,
+    closes and squeezes)."""
     import pybullet
 
     c, g = world.client, world.gripper
     dt = world.settings.dt
     for j in (0, 1):
         c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED, force=force_n)
-    bodies = set(world.bodies)
     for _ in range(int(round(CLOSE_TIME / dt))):
         world.step()
         if world.held_bodies():
@@ -267,6 +272,58 @@ def _close(world: BinWorld, force_n: float, axis: np.ndarray) -> tuple[int, Sque
         world.step()
         if k >= n_sq - n_avg:
             frames.append((c.getContactPoints(bodyA=g, linkIndexA=0), c.getContactPoints(bodyA=g, linkIndexA=1)))
+    return _grip(world, frames, force_n, axis)
+
+
+def _close_v5(world: BinWorld, force_n: float, axis: np.ndarray, width_mm: float | None) -> tuple[int, Squeeze] | str:
+    """Version 5's close, as a servo gripper's position-then-force grasp: each finger moves at
+    ``CLOSE_SPEED`` to ``APPROACH_GAP_MM`` outside the seen cross-section ``width_mm`` (or until
+    it touches something), closes the rest at ``APPROACH_SPEED`` under the force limit until both
+    touch one object, then squeezes with ``force_n`` under force control (the fingers push with p2
+    whatever else they meet). Version 4's fingers met the part at full speed and knocked light
+    parts out of the grasp. The grip is Bullet's contact forces, as before."""
+    import pybullet
+
+    c, g = world.client, world.gripper
+    dt = world.settings.dt
+    if width_mm is not None and math.isfinite(width_mm):
+        target = (width_mm / 2.0 + APPROACH_GAP_MM) / 1000.0
+        for j in (0, 1):
+            c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED, force=force_n)
+        fast = {0, 1}
+        for _ in range(int(round(CLOSE_TIME / dt))):
+            world.step()
+            for j in sorted(fast):
+                if c.getJointState(g, j)[0] <= target or c.getContactPoints(bodyA=g, linkIndexA=j):
+                    c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-APPROACH_SPEED, force=force_n)
+                    fast.discard(j)
+            if not fast:
+                break
+    for j in (0, 1):
+        c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-APPROACH_SPEED, force=force_n)
+    for _ in range(int(round(APPROACH_TIME / dt))):
+        world.step()
+        if world.held_bodies():
+            break
+    # the squeeze's contact forces solved finely (the grip is read from them): at the world's
+    # step a light part between two motor-driven fingers is never brought to equilibrium (its
+    # pads read 0.5 N of a 12 N squeeze on a 10 g cube, and it is squeezed out)
+    c.setPhysicsEngineParameter(numSubSteps=SQUEEZE_SUBSTEPS, numSolverIterations=SQUEEZE_SOLVER_ITERATIONS)
+    n_sq, n_avg = max(1, int(round(SQUEEZE_TIME / dt))), max(1, int(round(SQUEEZE_AVG / dt)))
+    frames: list[tuple[list, list]] = []
+    for k in range(n_sq):  # the stalled motor pushes with its limit, p2
+        world.step()
+        if k >= n_sq - n_avg:
+            frames.append((c.getContactPoints(bodyA=g, linkIndexA=0), c.getContactPoints(bodyA=g, linkIndexA=1)))
+    c.setPhysicsEngineParameter(numSubSteps=0, numSolverIterations=world.settings.solver_iterations)
+    return _grip(world, frames, force_n, axis)
+
+
+def _grip(world: BinWorld, frames: list[tuple[list, list]], force_n: float, axis: np.ndarray) -> tuple[int, Squeeze] | str:
+    """The grasped body and its grip from the squeeze's last contact ``frames`` (per step: each
+    finger's contact points), or why there is none."""
+    c, g = world.client, world.gripper
+    bodies = set(world.bodies)
     last = frames[-1]
     pad_n = [{}, {}]
     for pad in (0, 1):
@@ -318,12 +375,14 @@ def _drive(world: BinWorld, pos: list[float], orn, vel: list[float]) -> None:
 
 def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: float, mu: float, *,
                   lift_accel: float = LIFT_ACCEL, transport_accel: float = TRANSPORT_ACCEL,
-                  pivot: bool = False) -> GraspResult:
+                  pivot: bool = False, force_squeeze: bool = False) -> GraspResult:
     """One grasp with the best of ``candidates`` that the descent reaches (module docstring).
 
     ``force_n``: the fingers' squeeze (p2); ``mu``: the finger-object friction coefficient;
     ``pivot``: a torsion overload turns the object in the fingers instead of dropping it
-    (version 4; :class:`_Hold`).
+    (version 4; :class:`_Hold`); ``force_squeeze``: version 5's close, fast to the seen width,
+    slow the last millimetres, then a force-controlled squeeze of exactly ``force_n``
+    (:func:`_close_v5`).
     """
     from worker.sim.world import GraspResult
 
@@ -332,8 +391,10 @@ def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: flo
     sim_t = lambda: (world.clock.steps - steps0) * world.settings.dt  # noqa: E731
 
     aborted: list[str] = []
+    tried: list[tuple[float, float]] = []
     reached = None
     for cand in list(candidates)[:MAX_TRIES]:
+        tried.append((cand.x_mm, cand.y_mm))
         orn = list(c.getQuaternionFromEuler([0, 0, cand.yaw_rad]))
         got = _descend(world, cand, orn)
         if isinstance(got, str):
@@ -343,12 +404,13 @@ def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: flo
         break
     if reached is None:
         why = aborted[0] if aborted else "no candidate"
-        return GraspResult("missed", f"descent aborted: {why} ({len(aborted)} tried)", None, sim_t())
+        return GraspResult("missed", f"descent aborted: {why} ({len(aborted)} tried)", None, sim_t(), tuple(tried))
     cand, orn, (base, guard) = reached
     axis = np.array([math.cos(cand.yaw_rad), math.sin(cand.yaw_rad), 0.0])
-    closed = _close(world, force_n, axis)
+    closed = _close_v5(world, force_n, axis, cand.width_mm) if force_squeeze else _close(world, force_n, axis)
     if isinstance(closed, str):
-        return GraspResult("missed", closed + (" (descent stopped by the force guard)" if guard else ""), None, sim_t())
+        return GraspResult("missed", closed + (" (descent stopped by the force guard)" if guard else ""), None,
+                           sim_t(), tuple(tried))
     body, squeeze = closed
     hold = _Hold(world, body, squeeze, mu, axis, pivot=pivot)
     # the arm carries on from where the palm is now (the contacts may have tilted it slightly)
@@ -359,7 +421,7 @@ def execute_grasp(world: BinWorld, candidates: Sequence[Candidate], force_n: flo
             status = "dropped" if hold.risen() >= RISE_MIN or phase != "lift" else "missed"
             what = "slipped out as the lift began" if status == "missed" else f"slipped out of the fingers during the {phase}"
             return GraspResult(status, f"{what} (load {hold.worst:.2f} x the grip's limit; grip "
-                               f"{squeeze.normal_n:.1f} N)", body, sim_t())
+                               f"{squeeze.normal_n:.1f} N)", body, sim_t(), tuple(tried))
 
         # out of the bin: the object's lowest point RIM_CLEARANCE above the walls, LIFT_HEIGHT at least
         rise = max(LIFT_HEIGHT, WALL_HEIGHT + RIM_CLEARANCE - c.getAABB(body)[0][2])

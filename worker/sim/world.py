@@ -7,7 +7,9 @@ pipeline works in mm; conversions happen here).
 Layout (world frame, z up): the bin's inner floor is the square-ish rectangle
 ``|x| <= BIN_HALF_X``, ``|y| <= BIN_HALF_Y`` at ``z = 0`` with vertical walls ``WALL_HEIGHT``
 high; the deposit box is beside it at ``x = DEPOSIT_X``; the camera looks straight down from
-``CAMERA_Z`` with an orthographic projection covering ``VIEW_HALF_X`` x ``VIEW_HALF_Y``.
+``CAMERA_Z`` with an orthographic projection covering ``VIEW_HALF_X`` x ``VIEW_HALF_Y``. From
+simulator version 5 the bin (with the camera's view and the deposit box's place) is sized to
+the part, as a cell is given a tote its parts fit in (:class:`Cell`).
 """
 
 from __future__ import annotations
@@ -154,6 +156,50 @@ class GraspResult:
     reason: str
     body: int | None = None
     sim_time_s: float = 0.0
+    #: version 5: the centres (x, y mm) of the candidates this grasp tried and failed with
+    failed_at_mm: tuple[tuple[float, float], ...] = ()
+
+
+#: version 5: the longest part the standard 300 x 220 mm bin takes; a longer part gets a bin
+#: scaled by ``longest side / BIN_PART_REF_M`` in both directions (its heap of ten would otherwise
+#: stand on end and wedge between the walls: 10 of 14 attempts on a 218 mm hammer failed at the
+#: start of the lift, pulled against the heap with 6-13 times the grip's friction limit)
+BIN_PART_REF_M = 0.12
+
+
+@dataclass(frozen=True)
+class Cell:
+    """The cell's bin, camera view and deposit place (m): the standard cell scaled by ``scale``."""
+
+    scale: float = 1.0
+
+    @classmethod
+    def for_part(cls, extents_m, sim_version: int) -> Cell:
+        """Version 5 on: a bin the part fits in (:data:`BIN_PART_REF_M`); before: the standard cell."""
+        if sim_version < 5:
+            return cls()
+        return cls(max(1.0, max(float(e) for e in extents_m) / BIN_PART_REF_M))
+
+    @property
+    def bin_half_x(self) -> float:
+        return BIN_HALF_X * self.scale
+
+    @property
+    def bin_half_y(self) -> float:
+        return BIN_HALF_Y * self.scale
+
+    @property
+    def view_half_x(self) -> float:
+        return VIEW_HALF_X * self.scale
+
+    @property
+    def view_half_y(self) -> float:
+        return VIEW_HALF_Y * self.scale
+
+    @property
+    def deposit_x(self) -> float:
+        """As far beyond the bin's wall as in the standard cell (outside the camera's view)."""
+        return DEPOSIT_X + (self.scale - 1.0) * BIN_HALF_X
 
 
 @dataclass
@@ -181,6 +227,7 @@ class BinWorld:
     _mesh_radius_mm: float = 0.0
     _isolation: tuple | None = None  # (held bodies, frozen bodies, held z at the start) while carrying
     _isolated: bool = False
+    cell: Cell = field(default_factory=Cell)
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -195,7 +242,8 @@ class BinWorld:
 
             client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         _bind_hot_calls(client)
-        w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline))
+        w = cls(client, settings, spec, assets, np.random.default_rng(seed), StepClock(settings.dt, deadline),
+                cell=Cell.for_part(assets.extents_m, settings.sim_version))
         c = client
         c.resetSimulation()
         c.setGravity(0, 0, -9.81)
@@ -231,7 +279,7 @@ class BinWorld:
 
         c = self.client
         col = c.createCollisionShape(pybullet.GEOM_BOX, halfExtents=half)
-        if visible and abs(pos[0]) < DEPOSIT_X - DEPOSIT_HALF - 0.05:  # in the camera's view
+        if visible and abs(pos[0]) < self.cell.deposit_x - DEPOSIT_HALF - 0.05:  # in the camera's view
             self._wall_boxes.append((np.asarray(half, float), np.asarray(pos, float)))
         if visible:
             vis = c.createVisualShape(pybullet.GEOM_BOX, halfExtents=half, rgbaColor=list(rgba))
@@ -240,7 +288,7 @@ class BinWorld:
         return c.createMultiBody(0, col, vis, basePosition=pos, useMaximalCoordinates=True)
 
     def _build_bin(self) -> None:
-        t, hx, hy, hz = WALL_THICK, BIN_HALF_X, BIN_HALF_Y, WALL_HEIGHT / 2
+        t, hx, hy, hz = WALL_THICK, self.cell.bin_half_x, self.cell.bin_half_y, WALL_HEIGHT / 2
         # floor (its top face is z = 0; thick, so nothing tunnels through; not rendered: an
         # empty pixel reads as floor, and not drawing it halves TinyRenderer's time) and walls
         self.bin_parts = [
@@ -253,13 +301,13 @@ class BinWorld:
         self.floor = self.bin_parts[0]
         # the room's floor, 10 cm below the bin's: catches objects that bounce out (hidden)
         self.ground = self._static_box([2.0, 2.0, 0.05], [0, 0, -GROUND_DEPTH - 0.05], visible=False)
-        d, dh = DEPOSIT_HALF, 0.04
+        d, dh, dx = DEPOSIT_HALF, 0.04, self.cell.deposit_x
         self.deposit_parts = [
-            self._static_box([d, d, t], [DEPOSIT_X, 0, -t], (0.3, 0.6, 0.3, 1)),
-            self._static_box([t, d, dh], [DEPOSIT_X + d + t, 0, dh]),
-            self._static_box([t, d, dh], [DEPOSIT_X - d - t, 0, dh]),
-            self._static_box([d, t, dh], [DEPOSIT_X, d + t, dh]),
-            self._static_box([d, t, dh], [DEPOSIT_X, -d - t, dh]),
+            self._static_box([d, d, t], [dx, 0, -t], (0.3, 0.6, 0.3, 1)),
+            self._static_box([t, d, dh], [dx + d + t, 0, dh]),
+            self._static_box([t, d, dh], [dx - d - t, 0, dh]),
+            self._static_box([d, t, dh], [dx, d + t, dh]),
+            self._static_box([d, t, dh], [dx, -d - t, dh]),
         ]
         for b in self.bin_parts + self.deposit_parts:
             self.client.changeDynamics(b, -1, lateralFriction=0.6)
@@ -312,23 +360,24 @@ class BinWorld:
         self._view = list(c.computeViewMatrix([0, 0, CAMERA_Z], [0, 0, 0], [0, 1, 0]))
         self._near, self._far = CAMERA_Z - WALL_HEIGHT - 0.25, CAMERA_Z + 0.05
         wpx, hpx = self.settings.image_width, self.settings.image_height
-        fov = 2.0 * math.degrees(math.atan(VIEW_HALF_Y / CAMERA_Z))
+        vhx, vhy = self.cell.view_half_x, self.cell.view_half_y
+        fov = 2.0 * math.degrees(math.atan(vhy / CAMERA_Z))
         self._proj = list(c.computeProjectionMatrixFOV(fov, wpx / hpx, self._near, self._far))
         P = np.asarray(self._proj, float).reshape(4, 4)  # column-major: P[0,0], P[1,1] are the focal terms
         self._fx, self._fy = float(P[0, 0]), float(P[1, 1])
-        px_mm = 2000.0 * VIEW_HALF_X / wpx
+        px_mm = 2000.0 * vhx / wpx
         rr, cc = np.mgrid[0:hpx, 0:wpx]
         self._ndc_x = (2.0 * (cc + 0.5) / wpx - 1.0)
         self._ndc_y = (1.0 - 2.0 * (rr + 0.5) / hpx)
-        xw = -VIEW_HALF_X * 1000 + (cc + 0.5) * px_mm
-        yw = VIEW_HALF_Y * 1000 - (rr + 0.5) * px_mm
-        roi = (np.abs(xw) < BIN_HALF_X * 1000) & (np.abs(yw) < BIN_HALF_Y * 1000)
-        self.geometry = ImageGeometry(-VIEW_HALF_X * 1000, VIEW_HALF_Y * 1000, px_mm, (0.0, 0.0), roi)
+        xw = -vhx * 1000 + (cc + 0.5) * px_mm
+        yw = vhy * 1000 - (rr + 0.5) * px_mm
+        roi = (np.abs(xw) < self.cell.bin_half_x * 1000) & (np.abs(yw) < self.cell.bin_half_y * 1000)
+        self.geometry = ImageGeometry(-vhx * 1000, vhy * 1000, px_mm, (0.0, 0.0), roi)
 
     # ------------------------------------------------------------------ heap
     def _random_drop_pose(self, z: float) -> tuple[list[float], list[float]]:
         m = 0.6 * max(self.assets.extents_m[:2]) / 2 + 0.01
-        mx, my = max(BIN_HALF_X - m, 0.02), max(BIN_HALF_Y - m, 0.02)
+        mx, my = max(self.cell.bin_half_x - m, 0.02), max(self.cell.bin_half_y - m, 0.02)
         pos = [float(self.rng.uniform(-mx, mx)), float(self.rng.uniform(-my, my)), z]
         q = self.rng.normal(size=4)
         q /= np.linalg.norm(q)
@@ -408,7 +457,8 @@ class BinWorld:
 
     def in_bin(self, b: int) -> bool:
         pos, _ = self.client.getBasePositionAndOrientation(b)
-        return abs(pos[0]) < BIN_HALF_X and abs(pos[1]) < BIN_HALF_Y and -0.02 < pos[2] < WALL_HEIGHT + 0.3
+        return (abs(pos[0]) < self.cell.bin_half_x and abs(pos[1]) < self.cell.bin_half_y
+                and -0.02 < pos[2] < WALL_HEIGHT + 0.3)
 
     def refill(self, b: int, level: int = 0) -> None:
         """Drop object ``b`` back into the bin from above (keeps the heap's size constant);
@@ -755,5 +805,5 @@ class BinWorld:
 
     def release_to_deposit(self, body: int) -> None:
         """Carry a delivered object kinematically (nothing touches) into the deposit box."""
-        self.client.resetBasePositionAndOrientation(body, [DEPOSIT_X, 0.0, 0.03], [0, 0, 0, 1])
+        self.client.resetBasePositionAndOrientation(body, [self.cell.deposit_x, 0.0, 0.03], [0, 0, 0, 1])
         self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
