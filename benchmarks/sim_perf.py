@@ -6,10 +6,10 @@ steps versus rendering + pipeline. Target: median <= 0.8 s CPU.
 
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 [--objects box_large pipe_long ...]
     nice -n 10 python benchmarks/sim_perf.py --seeds 10 --settings legacy     # the old default
-    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # version 2 vs today's (4), paired
+    nice -n 10 python benchmarks/sim_perf.py --seeds 10 --paired              # version 2 vs today's (5), paired
     nice -n 10 python benchmarks/sim_perf.py --sim '{"resettle_max_s": 0.6}'  # explicit settings
 
-``--settings default`` (the default) measures ``SimSettings()`` (simulator version 4), ``v2``
+``--settings default`` (the default) measures ``SimSettings()`` (simulator version 5), ``v2``
 version 2's default ``SimSettings(sim_version=2)``, ``legacy`` version 2's old default
 ``SimSettings.legacy()``; ``--sim JSON`` overrides fields of any. ``--paired`` runs v2 and default, in
 one process, alternating evaluation by evaluation (same object, same seed; the order flips every

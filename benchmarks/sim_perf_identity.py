@@ -8,11 +8,13 @@ every attempt as exact hex floats, and the final pose of every heap object as he
 covers the physics). Record on the reference tree, then compare on the changed tree:
 
     cd /work/main && python /path/to/benchmarks/sim_perf_identity.py --record /tmp/ref.json [--quick]
-    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default|v3|v4]
+    python benchmarks/sim_perf_identity.py --compare /tmp/ref.json [--quick] [--settings legacy|default|v3|v4|v5]
 
 The evaluations use ``SimSettings.legacy()`` (version 2's old default, which every recorded
 reference was made with) unless ``--settings default`` asks for version 2's later default
-``SimSettings(sim_version=2)``, ``--settings v3`` for version 3's ``SimSettings(sim_version=3)`` or ``--settings v4`` for today's ``SimSettings()`` (version 4).
+``SimSettings(sim_version=2)``, ``--settings v3`` / ``v4`` for versions 3's and 4's
+``SimSettings(sim_version=3)`` / ``SimSettings(sim_version=4)``, or ``--settings v5`` for today's
+``SimSettings()`` (version 5).
 
 The script imports the simulator of the current working directory (``sys.path[0] = cwd``), so
 the same file records on one tree and compares on another. ``--compare`` exits 1 on the first
@@ -106,11 +108,17 @@ def _v3_default(**overrides: object) -> SimSettings:
     return SimSettings(**{"sim_version": 3, **overrides})
 
 
+def _v4_default(**overrides: object) -> SimSettings:
+    return SimSettings(**{"sim_version": 4, **overrides})
+
+
 #: the settings an identity run uses: ``legacy`` (simulator version 2's old default, which the
 #: first references were made with; ``SimSettings.legacy()``), ``default`` (version 2's default
-#: since its cheaper physics: ``SimSettings(sim_version=2)``), ``v3`` (version 3's default,
-#: ``SimSettings(sim_version=3)``) or ``v4`` (today's ``SimSettings()``, simulator version 4)
-SETTINGS = {"legacy": SimSettings.legacy, "default": _v2_default, "v3": _v3_default, "v4": SimSettings}
+#: since its cheaper physics: ``SimSettings(sim_version=2)``), ``v3`` / ``v4`` (versions 3's and
+#: 4's defaults, ``SimSettings(sim_version=3)``, ``SimSettings(sim_version=4)``; ``v4`` recorded
+#: when it was the default, ``SimSettings()``) or ``v5`` (today's ``SimSettings()``, version 5)
+SETTINGS = {"legacy": SimSettings.legacy, "default": _v2_default, "v3": _v3_default, "v4": _v4_default,
+            "v5": SimSettings}
 
 
 def fingerprint(case: tuple[str, int, int, int, int], settings_name: str = "legacy") -> dict:

@@ -57,10 +57,10 @@ class SimSettings(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     sim_version: int = Field(
-        4, ge=2, le=5,
-        description="simulator version: 5 = version 4 with a bin sized to the part and a servo "
-        "gripper's close (fast to the seen width, slow the last millimetres, a force-controlled squeeze "
-        "of exactly p2); 4 (default) = version 3 with fingers that reach the bin's floor, "
+        5, ge=2, le=5,
+        description="simulator version: 5 (default) = version 4 with a bin sized to the part, a servo "
+        "gripper's close (fast to the seen width, slow the last millimetres, the squeeze solved finely) "
+        "and no repeat of a grasp that just failed; 4 = version 3 with fingers that reach the bin's floor, "
         "grasps centred on the object's centre of mass that the descent can reach, two grasp axes per "
         "peak, and rotational slip; 3 = the friction-limited grasp hold and the fitting, centring grasp "
         "pipeline; 2 = the first simulator (the results of every version stay readable and reproducible)")

@@ -1,5 +1,5 @@
-"""The grasp hold of simulator versions 3 and 4 (the default: its longer fingers, rotational slip
-allowed) obeys Coulomb friction, robustly (real PyBullet, DIRECT).
+"""The grasp hold of simulator versions 3 to 5 (the default's: longer fingers, rotational slip
+allowed, the servo close) obeys Coulomb friction, robustly (real PyBullet, DIRECT).
 
 A block lies alone in the bin; the gripper closes on it with squeeze force ``F`` per finger and
 lifts it with a peak acceleration ``a`` (the transport test uses the same ``a``, horizontally,
@@ -57,7 +57,7 @@ def _hold_verdict(mesh: Path, m: float, force: float, mu: float, accel: float, d
         # fingers close along y, across the 46 mm side; pads centred 15 mm below the top
         cand = Candidate(0.0, 0.0, math.pi / 2, top, top - 15.0, 70.0, 10.0, 0.0, 0.0, (0, 0), 46.0)
         res = execute_grasp(w, [cand], force, w.friction_with_fingers(), lift_accel=accel, transport_accel=accel,
-                            pivot=settings.sim_version >= 4)
+                            pivot=settings.sim_version >= 4, force_squeeze=settings.sim_version >= 5)
         return res.status
 
 

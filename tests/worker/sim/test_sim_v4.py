@@ -166,7 +166,7 @@ def test_v4_evaluations_are_deterministic_and_say_their_version(tmp_path: Path) 
 
     mesh = write_mesh("ring_small", tmp_path)
     req = EvalRequest(object_name="ring_small", params=DEFAULT_POINT, seed=11,
-                      settings=SimSettings(attempts=3, n_instances=4))
+                      settings=SimSettings(sim_version=4, attempts=3, n_instances=4))
     a, b = evaluate(req, get("ring_small"), mesh), evaluate(req, get("ring_small"), mesh)
     assert a.evaluator == "pybullet/sim-v4"
     assert [(x.status, x.reason) for x in a.attempts] == [(x.status, x.reason) for x in b.attempts]
