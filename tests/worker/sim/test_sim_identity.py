@@ -7,9 +7,10 @@ version 2, before the rasteriser/pipeline speed-ups and before the cheaper-physi
 with ``--quick --settings default`` on 1e347c7 (when those settings became the default);
 ``v3.json`` simulator version 3's default ``SimSettings(sim_version=3)``, recorded with ``--quick
 --settings v3`` on 568b747 (version 3's code of record; on ``x86_64-avx512_icl-openblas_SkylakeX``
-and ``x86_64-avx2-openblas_Haswell``); ``v4.json`` version 4's default ``SimSettings()``, recorded
-with ``--quick --settings v4`` on its code of record (``REFERENCE``; so far on
-``x86_64-avx2-openblas_Haswell`` only). Each case compares the full outcome
+and ``x86_64-avx2-openblas_Haswell``); ``v4.json`` version 4's default (then ``SimSettings()``),
+recorded with ``--quick --settings v4`` on its code of record, and ``v5.json`` version 5's
+default ``SimSettings()``, recorded with ``--quick --settings v5`` on its code of record
+(``REFERENCE``; both so far on ``x86_64-avx2-openblas_Haswell`` only). Each case compares the full outcome
 (per-attempt statuses, reasons, simulated times), a hash of every height map the pipeline saw,
 the chosen grasp of every attempt and the final heap poses as exact floats. A difference means
 scores moved: bump ``SIM_VERSION`` (and re-record) only if that is intended.
@@ -38,9 +39,10 @@ IDENTITY = HERE / "data" / "identity"
 #: per fixture kind: the commit whose simulator is the code of record, and the commit whose
 #: identity script records it (the script came after 7cd1870; its first version fits that tree)
 REFERENCE = {"legacy": ("7cd1870", "2beee66"), "default": ("1e347c7", "1e347c7"), "v3": ("568b747", "568b747"),
-             "v4": ("3eecf9a", "3eecf9a")}
+             "v4": ("3eecf9a", "3eecf9a"), "v5": ("cf18e16", "cf18e16")}
 #: the ``--settings`` of the identity script that records each kind
-SETTINGS_FLAG = {"legacy": "", "default": " --settings default", "v3": " --settings v3", "v4": " --settings v4"}
+SETTINGS_FLAG = {"legacy": "", "default": " --settings default", "v3": " --settings v3", "v4": " --settings v4",
+                 "v5": " --settings v5"}
 
 
 MOD = load_benchmark("sim_perf_identity")
@@ -73,7 +75,7 @@ def test_every_platform_fixture_covers_the_quick_cases() -> None:
         # the cases exercise grasps that deliver, drop and miss, not just empty heaps
         statuses = {a["status"] for r in legacy for a in r["outcome"]["attempts"]}
         assert {"delivered", "dropped", "missed"} <= statuses, p.name
-        for version in (3, 4):  # recorded on the platforms the project ran on since that version
+        for version in (3, 4, 5):  # recorded on the platforms the project ran on since that version
             if not (p / f"v{version}.json").exists():
                 continue
             fx = _fixture(p, f"v{version}")
@@ -82,7 +84,7 @@ def test_every_platform_fixture_covers_the_quick_cases() -> None:
             assert {r["settings_fingerprint"] for r in fx} == {fp}
             assert {r["outcome"]["evaluator"] for r in fx} == {f"pybullet/sim-v{version}"}
             assert "delivered" in {a["status"] for r in fx for a in r["outcome"]["attempts"]}
-    assert any((p / "v4.json").exists() for p in platforms)
+    assert all(any((p / f"v{v}.json").exists() for p in platforms) for v in (4, 5))
 
 
 @pytest.mark.parametrize(("kind", "index"), CASES, ids=[f"{k}-{MOD.QUICK_CASES[i][0]}" for k, i in CASES])
