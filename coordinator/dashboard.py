@@ -56,6 +56,7 @@ table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;p
 td.l,th.l{text-align:left}th{background:#f3f3f3}.bar{background:#ddd;width:10em;height:.8em;display:inline-block}
 .bar>span{background:#3a7;height:100%;display:block}.dim{color:#777}.err{color:#b00}
 img{max-width:100%;border:1px solid #eee;margin:.5em 0}nav a{margin-right:1em}
+.figrow{display:flex;flex-wrap:wrap;gap:0 2em;align-items:flex-start}.figrow>div{flex:1 1 24em;max-width:40em}
 """
 
 
@@ -157,7 +158,12 @@ class Dashboard:
         except NotFound as e:
             return self.not_found(str(e))
         except BofarmError as e:
-            doc = f"<!doctype html><h1>Memory not readable</h1><p class='err'>{_e(e)}</p>"
+            # refreshes itself too: a memory not readable yet (a coordinator starting, before its
+            # first live copy) must not leave a page that stops updating
+            doc = (f'<!doctype html><html><head><meta charset="utf-8"><title>memory not readable · bofarm</title>'
+                   f'<meta http-equiv="refresh" content="{self.refresh_s:g}"><style>{CSS}</style></head><body>'
+                   f'<nav><a href="/">campaigns</a></nav><h1>Memory not readable</h1><p class="err">{_e(e)}</p>'
+                   f'<p class="dim">tried again every {self.refresh_s:g} s</p></body></html>')
             return Page(503, "text/html; charset=utf-8", doc.encode())
 
     # ------------------------------------------------------------------ pages
@@ -272,11 +278,13 @@ class Dashboard:
                             (FIG6, "Final performance per condition (Fig. 6)"),
                             (FIG7, "Paired mean final performance (Fig. 7)")):
             if name in rep.files:
-                out.append(f'<h3>{_e(title)}</h3><img alt="{_e(title)}" '
-                           f'src="/campaign/{quote(cid, safe="")}/report/{name}">')
+                out.append(f'<div><h3>{_e(title)}</h3><img alt="{_e(title)}" '
+                           f'src="/campaign/{quote(cid, safe="")}/report/{name}"></div>')
             else:
-                out.append(f"<h3>{_e(title)}</h3><p class='dim'>not yet: {_e(rep.skipped.get(name, 'no data'))}</p>")
-        return "".join(out)
+                out.append(f"<div><h3>{_e(title)}</h3><p class='dim'>not yet: "
+                           f"{_e(rep.skipped.get(name, 'no data'))}</p></div>")
+        # Fig. 5 (three panels) the page's width; Figs. 6 and 7 side by side where the window allows
+        return out[0] + '<div class="figrow">' + "".join(out[1:]) + "</div>"
 
     def report_file(self, cid: str, name: str) -> Page:
         with self._memory() as (store, _note):
