@@ -4,12 +4,14 @@ file (fast), and end to end: a real coordinator running a small campaign on real
 
 from __future__ import annotations
 
+import contextlib
 import re
 import subprocess
 import sys
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -72,6 +74,19 @@ def test_unknown_things_get_a_clear_404(memory: Path, path: str, what: str) -> N
     assert page.status == 404 and what in page.body.decode().replace("&#x27;", "'")
 
 
+def test_a_memory_not_readable_is_a_503_page_that_keeps_refreshing(tmp_path: Path) -> None:
+    bad = tmp_path / "farm.duckdb"
+    bad.write_bytes(b"not a duckdb file")
+    dash = Dashboard(bad, refresh_s=3)
+    try:
+        page = dash.page("/")
+    finally:
+        dash.close()
+    text = page.body.decode()
+    assert page.status == 503 and "Memory not readable" in text and str(bad) in text
+    assert '<meta http-equiv="refresh" content="3">' in text  # a live view never stops updating by itself
+
+
 def test_the_server_listens_on_loopback_only(memory: Path) -> None:
     dash = Dashboard(memory)
     try:
@@ -89,21 +104,31 @@ def get(url: str) -> tuple[int, str]:
         return e.code, e.read().decode(errors="replace")
 
 
+@contextlib.contextmanager
+def dashboard_process(farm: LocalFarm, refresh_s: float) -> Iterator[str]:
+    """`farm dashboard` of ``farm``'s memory in a process of its own, on a free loopback port,
+    asking ``farm``'s coordinator for the workers and refreshing its pages every ``refresh_s``;
+    yields its base URL (``http://127.0.0.1:PORT/``) and stops it on exit."""
+    dash = subprocess.Popen(  # noqa: S603
+        [sys.executable, "-m", "bofarm", "dashboard", "--db", str(farm.db), "--port", "0", "--connect", farm.endpoint,
+         "--refresh", f"{refresh_s:g}"], stderr=subprocess.PIPE, text=True, env=subprocess_env(), cwd=ROOT)
+    try:
+        assert dash.stderr is not None
+        line = dash.stderr.readline()
+        m = re.search(r"on (http://127\.0\.0\.1:\d+/)", line)
+        assert m, line
+        yield m.group(1)
+    finally:
+        stop_process(dash)  # type: ignore[arg-type]
+
+
 def test_dashboard_of_a_running_farm(tmp_path: Path) -> None:
     db = tmp_path / "farm.duckdb"
     # slow enough evaluations that the page is seen between copies (the copy's load cap: a copy of
     # ~0.3 s is followed by >= 1.2 s of rest)
     with LocalFarm(db=db, workers=2, evaluator="trivial:0.5", service_kw={"live_copy_s": 0.3}) as farm:
         farm.wait_for_workers(timeout_s=90)
-        dash = subprocess.Popen(  # noqa: S603
-            [sys.executable, "-m", "bofarm", "dashboard", "--db", str(db), "--port", "0", "--connect", farm.endpoint,
-             "--refresh", "2"], stderr=subprocess.PIPE, text=True, env=subprocess_env(), cwd=ROOT)
-        try:
-            assert dash.stderr is not None
-            line = dash.stderr.readline()
-            m = re.search(r"on (http://127\.0\.0\.1:\d+/)", line)
-            assert m, line
-            base = m.group(1)
+        with dashboard_process(farm, refresh_s=2) as base:
             with ControlClient(farm.endpoint, timeout_s=10) as c:
                 cid = c.request(SubmitRequest(text=CAMPAIGN)).campaign_id
                 status, home = get(base)
@@ -137,5 +162,3 @@ def test_dashboard_of_a_running_farm(tmp_path: Path) -> None:
             with pytest.raises(urllib.error.HTTPError) as e:
                 urllib.request.urlopen(req, timeout=10)  # noqa: S310
             assert e.value.code == 405
-        finally:
-            stop_process(dash)  # type: ignore[arg-type]
