@@ -23,3 +23,17 @@ def need_openssl() -> None:
     """The openssl command, which the certificate helpers run."""
     if shutil.which("openssl") is None:
         skip_unless_ci("needs the openssl command")
+
+
+CHROMIUM_INSTALL = "apt-get install -y chromium chromium-driver"
+
+
+def need_chromium() -> tuple[str, str]:
+    """Chromium and its WebDriver (Debian's ``chromium`` and ``chromium-driver``): their paths."""
+    browser = shutil.which("chromium") or shutil.which("chromium-browser")
+    driver = shutil.which("chromedriver")
+    if browser is None or driver is None:
+        missing = " and ".join(n for n, p in (("chromium", browser), ("chromedriver", driver)) if p is None)
+        skip_unless_ci(f"needs headless Chromium and its WebDriver ({missing} not on PATH): "
+                       f"install them with `{CHROMIUM_INSTALL}` (Debian; .ci/run does this)")
+    return browser, driver  # type: ignore[return-value]
