@@ -4,7 +4,7 @@ loopback, a real DuckDB file) while real worker processes run a small campaign: 
 show the campaign, and update by their own refresh (the test never reloads them) as evaluations
 land. A screenshot of each page is taken to the test's temporary folder and checked to be a real
 picture; with ``BOFARM_SCREENSHOTS=DIR`` they are also copied to DIR (how docs/img is refreshed:
-docs/operations.md).
+docs/cli.md, "farm dashboard").
 
 Without Chromium a developer's run skips, saying how to install it; under CI it fails."""
 
@@ -14,6 +14,9 @@ import os
 import shutil
 from pathlib import Path
 from typing import Any
+
+import pytest
+from PIL import Image
 
 from coordinator.demo import LocalFarm
 from shared.protocol_control import ControlClient, StatusRequest, SubmitRequest
@@ -47,6 +50,11 @@ def runs_of(driver: Any, cid: str) -> list[list[str]]:
     return driver.execute_script(RUNS, cid)
 
 
+def click(driver: Any, link_text: str) -> None:
+    """Follow the link ``link_text`` (found again if the page's own refresh replaced it meanwhile)."""
+    wait_for(lambda: driver.find_element("link text", link_text).click() or True, 10, f"a click on {link_text!r}")
+
+
 def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> None:
     need_chromium()  # before the farm starts: a skip costs nothing
     shots = tmp_path / "shots"
@@ -57,9 +65,8 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
         with dashboard_process(farm, refresh_s=1) as base, chromium(tmp_path) as browser, \
                 ControlClient(farm.endpoint, timeout_s=10) as control:
             browser.get(base)  # the one navigation to / : what follows is the page's own refresh
-            assert browser.title == "bofarm farm · bofarm"
-            home = wait_for(lambda: text(browser), 20, "the campaign list")
-            assert "no campaign yet" in home and "local-w0" in home and "local-w1" in home, home
+            home = wait_for(lambda: "no campaign yet" in (t := text(browser)) and t, 30, "the (empty) campaign list")
+            assert browser.title == "bofarm farm · bofarm" and "local-w0" in home and "local-w1" in home, home
 
             cid = control.request(SubmitRequest(text=CAMPAIGN)).campaign_id
             first = wait_for(lambda: evaluations(browser, cid), 60, f"campaign {cid} with evaluations on the list")
@@ -68,7 +75,7 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
             assert browser.current_url == base  # updated by itself, not by the test
             recorded = control.request(StatusRequest(campaign_id=cid)).campaigns[0].evaluations
             assert first < later <= recorded <= N_EVALS, (first, later, recorded)
-            cells = browser.execute_script(ROW, cid)
+            cells = wait_for(lambda: browser.execute_script(ROW, cid), 10, f"the row of {cid}")
             assert cells[1] == "resume" and cells[5].endswith(f"/{N_EVALS}"), cells
             check_png(screenshot(browser, shots / "dashboard_campaigns.png"))
 
@@ -86,10 +93,12 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
 
             wait_for(lambda: control.request(StatusRequest(campaign_id=cid)).campaigns[0].state == "done", 120,
                      f"campaign {cid} done")
-            wait_for(lambda: len(browser.execute_script(FIGURES)) == 3, 60, "the campaign's three figures")
-            page = text(browser)
-            assert "state: done" in page, page
-            runs = runs_of(browser, cid)
+            # one document showing it done, all its evaluations and the three figures (the live
+            # copy and the figures follow the coordinator by a few seconds)
+            page, runs = wait_for(lambda: "state: done" in (t := text(browser)) and total() == N_EVALS
+                                  and len(browser.execute_script(FIGURES)) == 3 and (t, runs_of(browser, cid)),
+                                  60, "the campaign page showing it done, with its three figures")
+            assert "elbow_large" in page and "elbow_small" in page, page
             assert sorted((r[1], r[2]) for r in runs) == [("elbow_large", "bounds"), ("elbow_large", "none"),
                                                           ("elbow_small", "none"), ("elbow_small", "none")], runs
             assert {r[3] for r in runs} == {"done"} and total() == N_EVALS, runs
@@ -97,7 +106,7 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
 
             # a run's page: its iterations and the chosen point
             run_id = next(r[0] for r in runs if r[1:3] == ["elbow_large", "bounds"])
-            browser.find_element("link text", run_id).click()
+            click(browser, run_id)
             wait_for(lambda: "Iterations (12)" in text(browser), 30, f"the iterations of {run_id}")
             page = text(browser)
             assert browser.title == f"run {run_id} · bofarm" and "Chosen point" in page, page
@@ -106,18 +115,28 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
             # the campaign's full report, linked from its page
             browser.get(f"{base}campaign/{cid}")
             wait_for(lambda: "full report" in text(browser), 30, "the campaign page again")
-            browser.find_element("link text", "full report").click()
+            click(browser, "full report")
             wait_for(lambda: len(browser.execute_script(FIGURES)) >= 3, 60, "the report's figures")
             check_png(screenshot(browser, shots / "dashboard_report.png"))
 
             # the list again, the campaign done; then an unknown campaign: a 404 page
             browser.get(base)
-            wait_for(lambda: evaluations(browser, cid) == N_EVALS, 30, f"all {N_EVALS} evaluations on the list")
-            assert browser.execute_script(ROW, cid)[2] == "done"
+            cells = wait_for(lambda: (c := browser.execute_script(ROW, cid)) and c[5].startswith(f"{N_EVALS}/") and c,
+                             30, f"all {N_EVALS} evaluations on the list")
+            assert cells[2] == "done" and cells[4] == "4/4", cells
             browser.get(f"{base}campaign/nope")
             assert "Not found" in text(browser) and "no campaign 'nope'" in text(browser)
     out = os.environ.get("BOFARM_SCREENSHOTS")
-    if out:  # docs/img is refreshed by hand (docs/operations.md), never by an ordinary run
+    if out:  # docs/img is refreshed by hand (docs/cli.md, "farm dashboard"), never by an ordinary run
         Path(out).mkdir(parents=True, exist_ok=True)
         for p in sorted(shots.glob("*.png")):
             shutil.copyfile(p, Path(out) / p.name)
+
+
+def test_check_png_tells_a_blank_page_from_a_screenshot(tmp_path: Path) -> None:
+    blank = tmp_path / "blank.png"
+    Image.new("RGB", (1200, 900), "white").save(blank)
+    with pytest.raises(AssertionError, match="blank page"):
+        check_png(blank, min_bytes=0)
+    shot = Path(__file__).resolve().parents[2] / "docs" / "img" / "dashboard_campaigns.png"
+    assert check_png(shot)[0] == 1200  # the screenshot in the README passes
