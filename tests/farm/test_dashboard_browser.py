@@ -61,12 +61,14 @@ def test_dashboard_in_a_browser_follows_a_running_campaign(tmp_path: Path) -> No
     shots.mkdir()
     with LocalFarm(db=tmp_path / "farm.duckdb", workers=2, evaluator="trivial:0.4",
                    service_kw={"live_copy_s": 0.3}) as farm:
-        farm.wait_for_workers(timeout_s=90)
+        # the dashboard and the browser start while the workers do
         with dashboard_process(farm, refresh_s=1) as base, chromium(tmp_path) as browser, \
                 ControlClient(farm.endpoint, timeout_s=10) as control:
+            farm.wait_for_workers(timeout_s=90)
             browser.get(base)  # the one navigation to / : what follows is the page's own refresh
-            home = wait_for(lambda: "no campaign yet" in (t := text(browser)) and t, 30, "the (empty) campaign list")
-            assert browser.title == "bofarm farm · bofarm" and "local-w0" in home and "local-w1" in home, home
+            home = wait_for(lambda: "no campaign yet" in (t := text(browser)) and "local-w1" in t and t, 30,
+                            "the (empty) campaign list with both workers")
+            assert browser.title == "bofarm farm · bofarm" and "local-w0" in home, home
 
             cid = control.request(SubmitRequest(text=CAMPAIGN)).campaign_id
             first = wait_for(lambda: evaluations(browser, cid), 60, f"campaign {cid} with evaluations on the list")
