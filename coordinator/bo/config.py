@@ -86,6 +86,14 @@ class BOConfig(BaseModel):
         -3.5, description="MAP: mean of log(τ²/σ²), the noise-to-signal variance ratio (median 0.03)"
     )
     gp_noise_prior_scale: float = Field(1.0, gt=0.0, description="MAP: sd of log(τ²/σ²)")
+    gp_ftol: float = Field(
+        1e-4,
+        gt=0.0,
+        lt=1.0,
+        description="relative tolerance of the L-BFGS-B refinement of the matern32 likelihood "
+        "(scipy's ftol: stop when an iteration gains less than ftol·max(|f|, 1)); scipy's "
+        "default 2.2e-9 before state v5",
+    )
     gp_theta_upper: float = Field(
         2.0, gt=0.0, description="upper bound of θ_j as a multiple of the design's range (DiceKriging: 2)"
     )
@@ -96,7 +104,7 @@ class BOConfig(BaseModel):
     cma_max_generations: int | None = Field(
         None, ge=1, description="generation cap per CMA-ES run; None = 100·d"
     )
-    cma_tol_fun: float = Field(5e-2, gt=0.0, description="stop when log-EQI improves less (10 gens); 0.01 before state v3")
+    cma_tol_fun: float = Field(5e-2, gt=0.0, description="stop when log-EQI improves less over cma_tol_fun_gens generations; 0.01 before state v3")
     cma_tol_x: float = Field(1e-2, gt=0.0, description="stop when the population sd (unit cube) is below")
     cma_max_resampling: int = Field(
         0, ge=0, description="cmaes n_max_resampling before clipping (0: clip at once; 5 before state v3)"
@@ -107,6 +115,20 @@ class BOConfig(BaseModel):
         lt=0.5,
         description="after CMA-ES, greedily move coordinates within this distance (unit cube) of a "
         "bound onto it while the criterion improves; 0 = off",
+    )
+
+    cma_tol_fun_gens: int = Field(
+        7,
+        ge=1,
+        description="the generations over which a CMA-ES run's best log-EQI must improve by "
+        "cma_tol_fun, else the run stops; 10 before state v5",
+    )
+    cma_restart_sigma: float | None = Field(
+        0.05,
+        gt=0.0,
+        description="initial step size (unit cube) of an IPOP restart's run, which keeps the last "
+        "mean: a local search around where the run ended; None = cma_sigma0, the rule before "
+        "state v5",
     )
 
     cma_restart_only_best: bool = Field(

@@ -145,6 +145,7 @@ def _scipy_lbfgsb_loop_known() -> bool:
 
 
 _LBFGSB_FAST = _scipy_lbfgsb_loop_known()
+_SCIPY_FTOL = 2.2204460492503131e-09  # scipy's default L-BFGS-B ftol
 
 
 def _lbfgsb(
@@ -153,9 +154,10 @@ def _lbfgsb(
     lo: np.ndarray,
     hi: np.ndarray,
     maxiter: int,
+    ftol: float = _SCIPY_FTOL,
 ) -> tuple[np.ndarray, float]:
     """``minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)),
-    options={"maxiter": maxiter})`` -> ``(res.x, res.fun)``, the same iterates.
+    options={"maxiter": maxiter, "ftol": ftol})`` -> ``(res.x, res.fun)``, the same iterates.
 
     Why: at n = 30 the likelihood costs ~0.1 ms, and ``minimize``'s wrappers (``MemoizeJac``,
     ``ScalarFunction``, bounds standardisation, the result object) cost about half as much again
@@ -167,12 +169,15 @@ def _lbfgsb(
     uses ``minimize`` itself.
     """
     if not _LBFGSB_FAST:
-        res = minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)), options={"maxiter": maxiter})
+        options: dict[str, Any] = {"maxiter": maxiter}
+        if ftol != _SCIPY_FTOL:
+            options["ftol"] = ftol
+        res = minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=list(zip(lo, hi)), options=options)
         return res.x, res.fun
     from scipy.optimize import _lbfgsb as lbfgsb_ext
 
     m, maxls, maxfun = 10, 20, 15000
-    factr = 2.2204460492503131e-09 / np.finfo(float).eps
+    factr = ftol / np.finfo(float).eps
     pgtol = 1e-5
     x = np.clip(np.asarray(x0, dtype=float).ravel(), lo, hi)
     n = x.shape[0]
@@ -288,6 +293,10 @@ class MaternProductGP:
         Optional :class:`GPPrior`: maximise the posterior (MAP) instead of the likelihood.
     theta_upper:
         Upper bound of θ_j as a multiple of the design's range in dimension j (DiceKriging: 2).
+    ftol:
+        Relative tolerance of the L-BFGS-B refinement: it stops when an iteration lowers the
+        objective by less than ``ftol·max(|f|, 1)`` (scipy's ``ftol``; its default 2.2e-9 here
+        unless given; the engine passes ``BOConfig.gp_ftol``).
     extra_starts:
         Optional ``(k, d+1)`` rows ``[θ_1..θ_d, α]`` added to the random starts (e.g. the previous
         fit's hyperparameters); rows outside the bounds of the current design are ignored.
@@ -307,9 +316,13 @@ class MaternProductGP:
         max_iter: int = 200,
         prior: GPPrior | None = None,
         theta_upper: float = 2.0,
+        ftol: float = _SCIPY_FTOL,
     ) -> None:
         if not theta_upper > 0.0:
             raise ValueError(f"theta_upper must be > 0, got {theta_upper}")
+        if not 0.0 < ftol < 1.0:
+            raise ValueError(f"ftol must be in (0, 1), got {ftol}")
+        self.ftol = ftol
         self.prior = prior
         self.theta_upper = theta_upper
         self.n_starts = n_starts
@@ -463,7 +476,7 @@ class MaternProductGP:
             if not np.isfinite(vals[k]):
                 continue
             res_x, res_fun = _lbfgsb(
-                lambda q: self._objective(q, D, ys, DT), starts[k], lo, hi, self.max_iter
+                lambda q: self._objective(q, D, ys, DT), starts[k], lo, hi, self.max_iter, self.ftol
             )
             if np.isfinite(res_fun) and res_fun < best_f:
                 best_p, best_f = np.clip(res_x, lo, hi), float(res_fun)
@@ -537,7 +550,7 @@ class MaternProductGP:
         """A copy with the same θ, α, σ², τ², β and output scaling, conditioned on ``(X, y)``."""
         new = MaternProductGP(
             n_starts=self.n_starts, n_refine=self.n_refine, random_state=0,
-            prior=self.prior, theta_upper=self.theta_upper,
+            prior=self.prior, theta_upper=self.theta_upper, ftol=self.ftol,
         )
         new.theta_, new.alpha_, new.nll_ = self.theta_, self.alpha_, self.nll_
         new.y_mean_, new.y_sd_ = self.y_mean_, self.y_sd_

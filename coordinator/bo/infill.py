@@ -8,10 +8,13 @@ cost a third of the time and did not help; a sample is never outside the cube), 
 and a few extra starts: the best points of one vectorised screen of uniform random points. Every ``CMA`` is seeded from the run's Generator.
 
 Stopping per CMA-ES run: ``CMA.should_stop()`` (checked every 5 generations), the cap, the population's sd in every coordinate
-below ``tol_x``, or the best value improving by less than ``tol_fun`` over 10 generations.
+below ``tol_x``, or the best value improving by less than ``tol_fun`` over ``tol_fun_gens``
+generations (7; 10 before BO state version 5).
 An IPOP restart is given only to the lane (start) that holds the best value found so far, and is
 skipped when a run converged to the point where its previous run ended: restarting there would
-only repeat the work ("fewer restarts when converged").
+only repeat the work ("fewer restarts when converged"). The restart keeps the last mean and starts
+with step ``restart_sigma`` (0.05; ``sigma0`` before BO state version 5): a local search where
+the run ended, which found higher maxima than a second wide search (docs/bo.md).
 
 Speed (issue 18): a ``CMA``'s generation is sampled (:func:`_sample_population`), told
 (:func:`_tell_population`) and checked (:func:`_should_stop`) by vectorised code working on the
@@ -43,6 +46,8 @@ class CMASettings:
     screen_size: int = 500
     snap_bounds: float = 0.0  # > 0: greedy face search from the best point (see _snap_to_faces)
     restart_only_best: bool = True  # False: every lane within tol_fun of the best value
+    tol_fun_gens: int = 7  # the generations over which the best value must improve by tol_fun (10 before v5)
+    restart_sigma: float | None = 0.05  # sigma of an IPOP restart's run; None: sigma0 (the rule before v5)
 
 
 @dataclass
@@ -267,13 +272,13 @@ class _Lane:
     def __init__(self, mean: np.ndarray, settings: CMASettings, rng: np.random.Generator) -> None:
         self.settings = settings
         self.restarts_left = settings.ipop_restarts
-        self._new_run(mean, None, rng)
+        self._new_run(mean, None, settings.sigma0, rng)
 
-    def _new_run(self, mean: np.ndarray, popsize: int | None, rng: np.random.Generator) -> None:
+    def _new_run(self, mean: np.ndarray, popsize: int | None, sigma: float, rng: np.random.Generator) -> None:
         d = mean.shape[0]
         self.es = CMA(
             mean=mean,
-            sigma=self.settings.sigma0,
+            sigma=sigma,
             bounds=np.tile([0.0, 1.0], (d, 1)),
             seed=int(rng.integers(0, 2**31 - 1)),
             population_size=popsize,
@@ -318,7 +323,7 @@ class _Lane:
         best = float(vals.max())
         self.history.append(best if not self.history else max(best, self.history[-1]))
         converged = bool((_std_axis0(X) < st.tol_x).all()) or (
-            len(self.history) > 10 and self.history[-1] - self.history[-11] < st.tol_fun
+            len(self.history) > st.tol_fun_gens and self.history[-1] - self.history[-1 - st.tol_fun_gens] < st.tol_fun
         )
         stop = converged or self.gens >= cap or (
             self.gens % 5 == 0 and (_should_stop(self.es) if self.batch_tell else self.es.should_stop())
@@ -332,9 +337,11 @@ class _Lane:
         leading = self.history[-1] >= global_best - slack
         if self.restarts_left == 0 or same or not leading:
             return False
-        # IPOP: double the population, keep the last mean (as cmaesr)
+        # IPOP: double the population, keep the last mean (as cmaesr); since state version 5 the
+        # restart searches locally around that mean (restart_sigma, default 0.05 < sigma0 = 0.25)
         self.restarts_left -= 1
-        self._new_run(end, 2 * self.es.population_size, rng)
+        sigma = st.sigma0 if st.restart_sigma is None else st.restart_sigma
+        self._new_run(end, 2 * self.es.population_size, sigma, rng)
         return True
 
 

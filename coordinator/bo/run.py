@@ -28,15 +28,18 @@ from coordinator.bo.infill import CMASettings, maximise
 from shared.errors import BOError, ConfigError, InvalidTellError, RunAbortedError, RunFinishedError
 from shared.space import SearchSpace
 
-STATE_VERSION = 4
+STATE_VERSION = 5
 # Config fields added since an older state version, with the value a run of that version used:
 # a restored run keeps behaving as it did (version 2 made the MAP fit the default; version 3 the
 # cheaper infill search: one IPOP restart, clipping, a 5 % plateau; version 4 added the EI
-# option, EQI staying the default). A version-v state holds none of the fields added after v.
+# option, EQI staying the default; version 5 the cheaper proposals of issue 18: a 7-generation
+# plateau, local IPOP restarts, a 1e-4 L-BFGS-B ftol). A version-v state holds none of the fields
+# added after v.
 _ADDED_CONFIG: dict[int, dict[str, Any]] = {
     2: {"gp_fit": "ml", "cma_snap_bounds": 0.0},
     3: {"cma_restart_only_best": False},  # and cma_max_resampling / cma_tol_fun: stored since v1
     4: {"infill_criterion": "eqi"},
+    5: {"cma_tol_fun_gens": 10, "cma_restart_sigma": None, "gp_ftol": 2.220446049250313e-09},
 }
 _BLAS: list[Any] = []  # lazily created threadpoolctl controller (a cache of library handles)
 
@@ -276,6 +279,7 @@ class BORun:
                 extra_starts=extra,
                 prior=prior,
                 theta_upper=cfg.gp_theta_upper,
+                ftol=cfg.gp_ftol,
             ).fit(U, y)
             self._gp_hyper = [float(v) for v in gp.hyperparameters()]
             return gp
@@ -296,6 +300,8 @@ class BORun:
             screen_size=c.cma_screen_size,
             snap_bounds=c.cma_snap_bounds,
             restart_only_best=c.cma_restart_only_best,
+            tol_fun_gens=c.cma_tol_fun_gens,
+            restart_sigma=c.cma_restart_sigma,
         )
 
     def _infill_points(self, k: int) -> list[list[float]]:

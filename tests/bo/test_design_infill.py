@@ -110,6 +110,32 @@ def test_restart_only_best_gives_the_restart_to_the_leader_only() -> None:
     assert converged_lane(True, 1.0) == (True, 14)  # it holds the best value itself
 
 
+@pytest.mark.parametrize("window", [3, 7, 10])
+def test_plateau_window_stops_a_flat_run_after_that_many_generations(window: int) -> None:
+    """On a flat criterion the best value never improves: a run stops once it has looked for
+    ``tol_fun_gens`` generations (at generation ``tol_fun_gens + 1``), not before."""
+    st = CMASettings(random_starts=0, ipop_restarts=0, tol_fun_gens=window)
+    res = maximise(lambda X: np.zeros(X.shape[0]), np.full(4, 0.5), np.random.default_rng(0), st)
+    assert res.n_generations == window + 1
+
+
+@pytest.mark.parametrize("restart_sigma", [None, 0.05])
+def test_ipop_restart_starts_at_the_last_mean_with_restart_sigma(restart_sigma: float | None) -> None:
+    """The IPOP restart keeps the last mean, doubles the population and starts with step size
+    ``restart_sigma`` (``None``: ``sigma0``, the rule before state version 5)."""
+    from coordinator.bo.infill import _Lane
+
+    st = CMASettings(ipop_restarts=1, sigma0=0.25, restart_sigma=restart_sigma)
+    lane = _Lane(np.full(3, 0.5), st, np.random.default_rng(0))
+    twin = _Lane(np.full(3, 0.5), st, np.random.default_rng(0))
+    X = np.full((lane.es.population_size, 3), 0.3)  # sd 0 < tol_x: the run stops
+    twin.es.tell([(x, -1.0) for x in X])  # the first run's last update, as the lane makes it
+    end = np.clip(twin.es.mean, 0.0, 1.0)
+    assert lane.tell(X, np.ones(X.shape[0]), 100, np.random.default_rng(1), 1.0, []) is True
+    assert lane.es.population_size == 14 and lane.es._sigma == (0.25 if restart_sigma is None else restart_sigma)
+    assert np.array_equal(lane.es.mean, end)
+
+
 def test_population_sampling_is_bit_identical_to_cmaes_ask() -> None:
     """The batched sampler reproduces ``cmaes.CMA.ask`` exactly (same stream, same floats),
     generation after generation, clipping at the box included; a change in the installed

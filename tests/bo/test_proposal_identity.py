@@ -1,13 +1,14 @@
-"""The engine's proposals are bit for bit those recorded from main before the speed-ups.
+"""The engine's proposals are bit for bit those recorded, for every engine version recorded.
 
-``tests/bo/data/recorded_proposals/PLATFORM.json`` was written by ``python -m
-tests.bo.proposal_cases record`` with the engine of main at 04a8332 (docs/bo.md, "Proposal
-time"), one file per numeric platform (the last bits of a GP fit differ between numpy's SIMD
-levels and BLAS kernels); every speed-up of the GP fit, EQI and the CMA-ES loop since is meant to
-compute the same floats, so each case must reproduce every proposal (exact, ``float.hex``) and
-the final state (RNG, warm start, observations, result). On a platform with no recording the
-case must equal some recorded platform's (it cannot by chance); if it equals none, nothing can be
-checked there and the test is skipped with the commands that record one.
+``tests/bo/data/recorded_proposals/vV/PLATFORM.json`` holds, for engine (state) version V, every
+proposal and the final state of the fixed-seed cases of ``tests/bo/proposal_cases.py``, one file
+per numeric platform (the last bits of a GP fit differ between numpy's SIMD levels and BLAS
+kernels). ``v4`` was recorded with the engine of main at 04a8332, before the speed-ups of issue
+18: run with the settings a version-4 state restores with, today's engine must still propose the
+very same floats (every speed-up since computes the floats of the code it replaced). ``v5`` is
+the current default search. On a platform with no recording of a version the case must equal
+some recorded platform's (it cannot by chance); if it equals none, nothing can be checked there
+and the test is skipped with the commands that record one.
 """
 
 from __future__ import annotations
@@ -16,41 +17,51 @@ import json
 
 import pytest
 
-from tests.bo.proposal_cases import CASES, DATA, RECORDINGS, run_case
+from coordinator.bo.run import STATE_VERSION
+from tests.bo.proposal_cases import CASES, ENGINES, PLATFORM, RECORDINGS, run_case
 
-PLATFORMS = {p.stem: json.loads(p.read_text()) for p in sorted(RECORDINGS.glob("*.json"))}
-HERE = DATA.stem
-RECORDED = PLATFORMS.get(HERE)
-
-
-def test_every_platform_records_every_case() -> None:
-    assert len(PLATFORMS) >= 2
-    for name, doc in PLATFORMS.items():
-        assert sorted(doc) == sorted(CASES), name
+RECORDED = {
+    v: {p.stem: json.loads(p.read_text()) for p in sorted((RECORDINGS / f"v{v}").glob("*.json"))} for v in ENGINES
+}
 
 
-def _want(name: str, got: dict) -> dict:
+def test_every_platform_records_every_case_of_its_engine() -> None:
+    assert ENGINES[-1] == STATE_VERSION
+    assert len(RECORDED[4]) >= 2  # main at 04a8332 on the AVX2 and the AVX-512 host
+    assert len(RECORDED[STATE_VERSION]) >= 1
+    for v, platforms in RECORDED.items():
+        for name, doc in platforms.items():
+            assert sorted(doc) == sorted(CASES), (v, name)
+            assert all(c["state"]["version"] == v for c in doc.values()), (v, name)
+
+
+def _want(engine: int, name: str, got: dict) -> dict:
     """The recording ``got`` must equal: this platform's, else a matching platform's (or skip)."""
-    if RECORDED is not None:
-        return RECORDED[name]
-    for doc in PLATFORMS.values():
+    platforms = RECORDED[engine]
+    if PLATFORM in platforms:
+        return platforms[PLATFORM][name]
+    for doc in platforms.values():
         if doc[name] == got:
             return doc[name]
-    pytest.skip(f"no proposal recording for this numeric platform {HERE!r} and case {name!r} matches none of "
-                f"{sorted(PLATFORMS)}: record one from 04a8332 (tests/bo/proposal_cases.py says how)")
+    how = ("record one from 04a8332" if engine == 4 else
+           "record one with `python -m tests.bo.proposal_cases record`")
+    pytest.skip(f"no engine-v{engine} proposal recording for this numeric platform {PLATFORM!r} and case {name!r} "
+                f"matches none of {sorted(platforms)}: {how} (tests/bo/proposal_cases.py says how)")
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_proposals_identical_to_recorded_main(name: str) -> None:
-    got = run_case(name)
-    want = _want(name, got)
+def test_proposals_identical_to_recorded(engine: int, name: str) -> None:
+    got = run_case(name, engine)
+    want = _want(engine, name, got)
     assert len(got["proposals"]) == len(want["proposals"])
     for g, w in zip(got["proposals"], want["proposals"]):
-        assert g == w, f"case {name}: iteration {w[0]} proposed {g[1]}, recorded {w[1]}"
+        assert g == w, f"engine v{engine}, case {name}: iteration {w[0]} proposed {g[1]}, recorded {w[1]}"
     assert got["state"] == want["state"]
 
 
-def test_fallback_paths_propose_the_same(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("engine", ENGINES)
+def test_fallback_paths_propose_the_same(engine: int, monkeypatch: pytest.MonkeyPatch) -> None:
     """With the library paths forced (scipy's ``minimize``, ``cmaes``'s own ``tell`` /
     ``should_stop`` / eigendecomposition, as for another scipy or cmaes) the engine still
     reproduces the recorded proposals."""
@@ -59,5 +70,19 @@ def test_fallback_paths_propose_the_same(monkeypatch: pytest.MonkeyPatch) -> Non
     monkeypatch.setattr(gp, "_LBFGSB_FAST", False)
     monkeypatch.setattr(infill, "_can_tell_population", lambda es: False)
     for name in ("default_n30", "batch3"):
-        got = run_case(name)
-        assert got == _want(name, got)
+        got = run_case(name, engine)
+        assert got == _want(engine, name, got)
+
+
+def test_a_recorded_old_state_restores_and_continues_as_recorded() -> None:
+    """The final state recorded by the version-4 engine restores (with version 4's settings)
+    and writes itself back unchanged but for the version and the fields added since."""
+    from coordinator.bo import BORun
+    from tests.bo.proposal_cases import as_version
+
+    doc = RECORDED[4].get(PLATFORM) or next(iter(RECORDED[4].values()))
+    for name in ("default", "batch3"):
+        old = doc[name]["state"]
+        run = BORun.from_state(old)
+        assert run.config.cma_tol_fun_gens == 10 and run.config.cma_restart_sigma is None
+        assert as_version(json.loads(json.dumps(run.to_state())), 4) == old

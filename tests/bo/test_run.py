@@ -342,6 +342,11 @@ def test_constant_objective_still_explores_and_finishes(kernel: str) -> None:
     assert len(set(search)) == len(search)
 
 
+# the infill search's plateau and IPOP restart, and the L-BFGS-B ftol, before state version 5 (what
+# older states restore with)
+V4_SEARCH = {"cma_tol_fun_gens": 10, "cma_restart_sigma": None, "gp_ftol": 2.220446049250313e-09}
+
+
 def _older_state(cfg: BOConfig, seed: int, version: int, drop: set[str]) -> tuple[list[Any], int, dict[str, Any]]:
     """A run's trace, and its first infill-phase state rewritten as a version-``version`` state
     (config fields ``drop`` removed, as that version never wrote them), with the trace position."""
@@ -361,8 +366,8 @@ def test_version_1_state_loads_and_keeps_its_maximum_likelihood_fit() -> None:
     restored with the fit it ran with, and continues exactly like that (ML) run."""
     new_fields = {"gp_fit", "gp_theta_prior_loc", "gp_theta_prior_scale", "gp_noise_prior_loc",
                   "gp_noise_prior_scale", "gp_theta_upper", "cma_snap_bounds",
-                  "cma_restart_only_best", "infill_criterion"}
-    cfg = BOConfig(**FAST, gp_fit="ml", cma_restart_only_best=False)
+                  "cma_restart_only_best", "infill_criterion", *V4_SEARCH}
+    cfg = BOConfig(**FAST, gp_fit="ml", cma_restart_only_best=False, **V4_SEARCH)
     trace, pos, old = _older_state(cfg, 4, 1, new_fields)
     run = BORun.from_state(old)
     assert run.config.gp_fit == "ml" and run.config.cma_snap_bounds == 0.0
@@ -382,8 +387,8 @@ def test_version_2_state_keeps_its_infill_search() -> None:
     """A state saved before version 3 (no cma_restart_only_best; cma_max_resampling and
     cma_tol_fun stored with the old defaults 5 and 0.01) continues with the infill search it ran
     with, exactly like that run."""
-    cfg = BOConfig(**FAST, cma_restart_only_best=False, cma_max_resampling=5, cma_tol_fun=0.01)
-    trace, pos, old = _older_state(cfg, 6, 2, {"cma_restart_only_best", "infill_criterion"})
+    cfg = BOConfig(**FAST, cma_restart_only_best=False, cma_max_resampling=5, cma_tol_fun=0.01, **V4_SEARCH)
+    trace, pos, old = _older_state(cfg, 6, 2, {"cma_restart_only_best", "infill_criterion", *V4_SEARCH})
     run = BORun.from_state(old)
     assert run.config.cma_restart_only_best is False
     assert (run.config.cma_max_resampling, run.config.cma_tol_fun) == (5, 0.01)
@@ -412,7 +417,7 @@ def test_map_default_differs_from_ml_and_is_recorded() -> None:
 def test_version_3_state_restores_with_eqi() -> None:
     """A state saved before the EI option (version 3, no infill_criterion) runs EQI, as it did;
     such a state holding the field is refused."""
-    trace, pos, old = _older_state(BOConfig(**FAST), 8, 3, {"infill_criterion"})
+    trace, pos, old = _older_state(BOConfig(**FAST, **V4_SEARCH), 8, 3, {"infill_criterion", *V4_SEARCH})
     run = BORun.from_state(old)
     assert run.config.infill_criterion == "eqi"
     rest: list[Any] = []
@@ -420,6 +425,33 @@ def test_version_3_state_restores_with_eqi() -> None:
     assert rest == trace[pos:]
     with pytest.raises(BOError, match="version-3"):
         BORun.from_state({**old, "config": {**old["config"], "infill_criterion": "ei"}})
+
+
+def test_version_4_state_keeps_its_plateau_and_restarts() -> None:
+    """A state saved before the cheaper proposals of version 5 (no cma_tol_fun_gens /
+    cma_restart_sigma / gp_ftol) continues with the 10-generation plateau, restarts at cma_sigma0
+    and scipy's ftol, exactly like that run; such a state holding any of those fields is refused;
+    today's default proposes otherwise."""
+    trace, pos, old = _older_state(BOConfig(**FAST, **V4_SEARCH), 5, 4, set(V4_SEARCH))
+    run = BORun.from_state(old)
+    assert (run.config.cma_tol_fun_gens, run.config.cma_restart_sigma, run.config.gp_ftol) == (10, None, 2.220446049250313e-09)
+    rest: list[Any] = []
+    _drive(run, rest, None, 1)
+    assert rest == trace[pos:]
+    for field in V4_SEARCH:
+        with pytest.raises(BOError, match="version-4"):
+            BORun.from_state({**old, "config": {**old["config"], field: BOConfig().model_dump()[field]}})
+    new: list[Any] = []
+    _drive(BORun(SPACE3, BOConfig(**FAST), seed=5), new, None, 1)
+    assert new[:pos] == trace[:pos] and new != trace
+
+
+def test_cheaper_proposal_settings_are_validated() -> None:
+    assert (BOConfig().cma_tol_fun_gens, BOConfig().cma_restart_sigma, BOConfig().gp_ftol) == (7, 0.05, 1e-4)
+    for bad in ({"cma_tol_fun_gens": 0}, {"cma_restart_sigma": 0.0}, {"cma_restart_sigma": -0.1},
+                {"gp_ftol": 0.0}, {"gp_ftol": 1.0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            BOConfig.parse({**bad})
 
 
 def test_ei_criterion_proposes_otherwise_and_resumes_bit_exact() -> None:

@@ -109,6 +109,13 @@ def test_trust_goes_to_the_source_that_shares_the_landscape() -> None:
 
 # -- better where the sources share the optimum, no worse where they mislead ------------------------
 SEEDS = range(8)
+# The paired figures below were measured with BO state version 4's infill search and fit (a
+# 10-generation plateau, IPOP restarts at sigma0, scipy's ftol), pinned here so that 8 seeds keep
+# testing what they measured. With version 5's defaults (issue 18's cheaper proposals) the same 8
+# seeds gave: matched +7.8 ± 8.1, eager +20.9 ± 9.0, unrelated +1.2 ± 1.2, decoy +2.3 ± 2.7 (plain
+# BO 66.6 against 64.5) — within their noise; benchmarks/transfer_synthetic.py resolves it.
+PAIRED = BOConfig(**{**FAST.model_dump(), "cma_tol_fun_gens": 10, "cma_restart_sigma": None,
+                     "gp_ftol": 2.220446049250313e-09})
 
 
 @pytest.fixture(scope="module")
@@ -118,11 +125,11 @@ def paired() -> dict[str, np.ndarray]:
     out: dict[str, list[float]] = {"none": [], "matched": [], "unrelated": [], "decoy": [], "eager_matched": []}
     for seed in SEEDS:
         fam = sibling_family(seed)
-        out["none"].append(drive(BORun(SPACE, FAST, seed=seed), fam.target, seed))
+        out["none"].append(drive(BORun(SPACE, PAIRED, seed=seed), fam.target, seed))
         for kind in ("matched", "unrelated", "decoy"):
-            run = TransferRun(SPACE, fake_runs(kind, fam.source(kind), seed), FAST, seed=seed)
+            run = TransferRun(SPACE, fake_runs(kind, fam.source(kind), seed), PAIRED, seed=seed)
             out[kind].append(drive(run, fam.target, seed))
-        run = TransferRun(SPACE, fake_runs("matched", fam.matched, seed), FAST, TransferConfig.eager(), seed=seed)
+        run = TransferRun(SPACE, fake_runs("matched", fam.matched, seed), PAIRED, TransferConfig.eager(), seed=seed)
         out["eager_matched"].append(drive(run, fam.target, seed))
     return {k: np.array(v) for k, v in out.items()}
 
