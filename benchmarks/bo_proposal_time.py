@@ -39,29 +39,50 @@ def true_p(u: np.ndarray) -> float:
     return float(0.05 + 0.9 * np.exp(-6.0 * np.sum((u[:3] - np.array([0.3, 0.7, 0.4])) ** 2)))
 
 
-# the infill search before BO state version 3 (docs/bo.md), timed beside the default
-INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
+# the infill search and fit tolerance of BO state versions 3-4 (a 10-generation plateau, IPOP
+# restarts at sigma0, scipy's L-BFGS-B ftol) and the search before version 3 (docs/bo.md), timed
+# beside the default (version 5: a 7-generation plateau, restarts at 0.05 around the last mean,
+# ftol 1e-4)
+INFILL_V4 = {"cma_tol_fun_gens": 10, "cma_restart_sigma": None, "gp_ftol": 2.220446049250313e-09}
+INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01, **INFILL_V4}
 SETUPS = {
     "map": {"gp_fit": "map"},
+    "map_v4": {"gp_fit": "map", **INFILL_V4},
     "ml": {"gp_fit": "ml"},
     "map_v2": {"gp_fit": "map", **INFILL_V2},
-    "tol02": {"gp_fit": "map", "cma_tol_fun": 0.2},  # a 20 % log-EQI plateau (bo_quality.py: bo_tol02)
+    # a 20 % log-EQI plateau on the version-4 search (bo_quality.py: bo_tol02)
+    "tol02": {"gp_fit": "map", "cma_tol_fun": 0.2, **INFILL_V4},
 }
 
 
-def time_one(n: int, seed: int, kernel: str, variant: str, setup: str = "map") -> float:
-    return time_and_propose(n, seed, kernel, variant, setup)[0]
+def time_one(n: int, seed: int, kernel: str, variant: str, setup: str = "map", in_run: bool = False) -> float:
+    return time_and_propose(n, seed, kernel, variant, setup, in_run)[0]
 
 
-def time_and_propose(n: int, seed: int, kernel: str, variant: str, setup: str = "map") -> tuple[float, list[str]]:
-    """``(CPU ms of the first infill ask, its proposal's floats as float.hex)``."""
+def time_and_propose(
+    n: int, seed: int, kernel: str, variant: str, setup: str = "map", in_run: bool = False
+) -> tuple[float, list[str]]:
+    """``(CPU ms of one infill ask at n evaluated points, its proposal's floats as float.hex)``.
+
+    Default: the first infill ask after an initial design of n points (a cold GP fit: no
+    previous hyperparameters). ``in_run``: a design of n − 1 points, one infill proposal asked
+    and told, then the next ask is timed — a proposal as most of a run's are, its GP fit
+    warm-started from the previous fit's hyperparameters.
+    """
     extra = SETUPS[setup] if kernel == "matern32" else {}
-    cfg = BOConfig(n_init=n, n_infill=1, n_final=1, kernel=kernel, eqi_variant=variant, **extra)
+    n_init = n - 1 if in_run else n
+    cfg = BOConfig(n_init=n_init, n_infill=2 if in_run else 1, n_final=1, kernel=kernel, eqi_variant=variant, **extra)
     run = BORun(DEFAULT_SPACE, cfg, seed=seed)
     rng = np.random.default_rng(1000 + seed)
-    for p in run.ask(n):
-        u = DEFAULT_SPACE.to_unit(np.array([p.params[k] for k in DEFAULT_SPACE.names]))
-        run.tell(p.iteration, 100.0 * rng.binomial(15, true_p(u)) / 15.0)
+
+    def tell_all(props: list) -> None:
+        for p in props:
+            u = DEFAULT_SPACE.to_unit(np.array([p.params[k] for k in DEFAULT_SPACE.names]))
+            run.tell(p.iteration, 100.0 * rng.binomial(15, true_p(u)) / 15.0)
+
+    tell_all(run.ask(n_init))
+    if in_run:
+        tell_all(run.ask())
     t0 = time.process_time()
     props = run.ask()
     dt = time.process_time() - t0
@@ -71,13 +92,13 @@ def time_and_propose(n: int, seed: int, kernel: str, variant: str, setup: str = 
 
 
 def serve() -> None:
-    """Answer one JSON request a line on stdin (``[n, seed, kernel, variant, setup]``) with
+    """Answer one JSON request a line on stdin (``[n, seed, kernel, variant, setup, in_run]``) with
     ``[ms, floats]`` on stdout; a warm-up proposal first, so imports and caches are not timed."""
     time_and_propose(10, 10_000, "matern32", "picheny", "map")
     print(json.dumps({"engine": str(Path(sys.modules["coordinator.bo"].__file__).resolve().parents[2])}), flush=True)
     for line in sys.stdin:
-        n, seed, kernel, variant, setup = json.loads(line)
-        print(json.dumps(time_and_propose(int(n), int(seed), kernel, variant, setup)), flush=True)
+        n, seed, kernel, variant, setup, in_run = json.loads(line)
+        print(json.dumps(time_and_propose(int(n), int(seed), kernel, variant, setup, bool(in_run))), flush=True)
 
 
 class _Server:
@@ -129,11 +150,18 @@ def main() -> None:
     ap.add_argument("--kernel", default="matern32", choices=["matern32", "sklearn_ard_matern"])
     ap.add_argument("--variant", default="picheny", choices=["picheny", "mlrmbo"])
     ap.add_argument(
-        "--setups", nargs="+", default=["map", "ml", "map_v2"], choices=list(SETUPS),
+        "--setups", nargs="+", default=["map", "map_v4"], choices=list(SETUPS),
         help="matern32 set-ups to time, interleaved seed by seed in this one run: map (the "
-        "default), ml (the paper's fit), map_v2 (the default fit with the infill search before "
-        "state version 3), tol02 (a 20 %% log-EQI plateau, screened and not adopted: docs/bo.md); "
-        "default: the first three",
+        "default), map_v4 (the infill search of state versions 3-4, the default before issue 18's "
+        "cheaper search), ml (the paper's fit), map_v2 (the default fit with the infill search "
+        "before state version 3), tol02 (a 20 %% log-EQI plateau, screened and not adopted: "
+        "docs/bo.md); default: the first two",
+    )
+    ap.add_argument(
+        "--in-run", action="store_true",
+        help="time the second infill proposal at n points (design of n - 1, one infill told): the "
+        "GP fit warm-started from the previous fit, as in most of a run's proposals; default: the "
+        "first infill proposal after a design of n (a cold fit)",
     )
     ap.add_argument(
         "--baseline", type=Path, default=None,
@@ -142,7 +170,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     fits = args.setups if args.kernel == "matern32" else ["ml"]
-    print(f"BO proposal CPU time, 9-D, kernel={args.kernel}, eqi={args.variant}, reps={args.reps}; BLAS: {_blas_note()}; "
+    print(f"BO proposal CPU time, 9-D, kernel={args.kernel}, eqi={args.variant}, reps={args.reps}, "
+          f"{'in-run (warm fit)' if args.in_run else 'first infill (cold fit)'}; BLAS: {_blas_note()}; "
           f"OPENBLAS_CORETYPE={os.environ.get('OPENBLAS_CORETYPE', '(unset)')}")
     if args.baseline is None:
         print(f"{'n':>4} {'setup':>6} {'median ms':>10} {'p90 ms':>8} {'min ms':>8} {'max ms':>8}")
@@ -150,7 +179,7 @@ def main() -> None:
             ts: dict[str, list[float]] = {f: [] for f in fits}
             for s in range(args.reps):
                 for f in fits:
-                    ts[f].append(time_one(n, s, args.kernel, args.variant, f))
+                    ts[f].append(time_one(n, s, args.kernel, args.variant, f, args.in_run))
             for f in fits:
                 t = np.array(ts[f])
                 print(f"{n:>4} {f:>6} {np.median(t):>10.1f} {np.percentile(t, 90):>8.1f} {t.min():>8.1f} {t.max():>8.1f}")
@@ -164,7 +193,7 @@ def main() -> None:
             for f in fits:
                 t_o, t_b, same = [], [], 0
                 for s in range(args.reps):
-                    req = (n, s, args.kernel, args.variant, f)
+                    req = (n, s, args.kernel, args.variant, f, args.in_run)
                     first, second = (ours, base) if s % 2 == 0 else (base, ours)
                     r1, r2 = first.ask(*req), second.ask(*req)
                     ro, rb = (r1, r2) if first is ours else (r2, r1)

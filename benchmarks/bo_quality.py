@@ -21,7 +21,9 @@ final evaluations on its chosen point (they do not change the point), baselines 
 observed point (random search, Optuna TPE and GP samplers, 30 trials each).
 
 Methods: ``bo`` (the defaults: Picheny's EQI fed the noisy-observation sd, our Matérn-3/2
-product GP fitted by MAP with the weak priors of docs/bo.md, the version-3 infill search),
+product GP fitted by MAP with the weak priors of docs/bo.md, the version-5 infill search and fit
+tolerance), ``bo_infill_v3`` (the default of state versions 3-4, before issue 18's cheaper
+proposals),
 ``bo_mlrmbo`` (the same with mlrMBO's τ-for-τ² formula), ``bo_sklearn`` (the same with the
 sklearn ARD Matérn kernel and its own ML fit), ``bo_ei`` (the same as ``bo`` with expected
 improvement of the latent process in place of EQI: ``infill_criterion="ei"``, not the paper's
@@ -163,13 +165,21 @@ MAP = {  # the defaults since the MAP change (see docs/bo.md)
 # The infill search (CMA-ES of EQI) before and since BO state version 3 (see docs/bo.md):
 # version 3 restarts only the leading lane, clips instead of resampling and stops at a 5 %
 # log-EQI plateau.
-INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01}
-INFILL_V3 = {"cma_restart_only_best": True, "cma_max_resampling": 0, "cma_tol_fun": 0.05}
+# Versions 1-4 also had a 10-generation plateau, IPOP restarts at sigma0 and scipy's L-BFGS-B ftol
+# (_PRE_V5); version 5 — issue 18's cheaper proposals — a 7-generation plateau, restarts at 0.05
+# around the last mean and ftol 1e-4 (INFILL_V5). Every row but `bo` keeps the settings its
+# documented figures came from.
+_PRE_V5 = {"cma_tol_fun_gens": 10, "cma_restart_sigma": None, "gp_ftol": 2.220446049250313e-09}
+INFILL_V2 = {"cma_restart_only_best": False, "cma_max_resampling": 5, "cma_tol_fun": 0.01, **_PRE_V5}
+INFILL_V3 = {"cma_restart_only_best": True, "cma_max_resampling": 0, "cma_tol_fun": 0.05, **_PRE_V5}
+INFILL_V5 = {**INFILL_V3, "cma_tol_fun_gens": 7, "cma_restart_sigma": 0.05, "gp_ftol": 1e-4}
 # a 20 % log-EQI plateau instead of 5 % (issue 18's cheaper proposals: ~30-40 % fewer CMA-ES generations)
 INFILL_TOL02 = {**INFILL_V3, "cma_tol_fun": 0.2}
 METHODS: dict[str, Callable[[Problem, int], dict[str, float]]] = {
     # every BO setting is spelled out, so a method's figures do not move with the defaults
-    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V3),
+    "bo": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V5),
+    # the default of state versions 3-4 (its figures before issue 18's cheaper infill search)
+    "bo_infill_v3": lambda p, s: run_bo(p, s, eqi_variant="picheny", eqi_sd="noisy", **MAP, **INFILL_V3),
     "bo_mlrmbo": lambda p, s: run_bo(p, s, eqi_variant="mlrmbo", eqi_sd="noisy", **MAP, **INFILL_V3),
     "bo_sklearn": lambda p, s: run_bo(p, s, kernel="sklearn_ard_matern", eqi_sd="noisy", **INFILL_V3),
     # not the paper's criterion: expected improvement of the latent process below EQI's q_min
