@@ -256,32 +256,45 @@ def _close(world: BinWorld, force_n: float, axis: np.ndarray) -> tuple[int, Sque
     """Close with ``force_n`` per finger and squeeze (closing ``axis``, unit, world); the
     grasped body and its grip, or why not (versions 3 and 4: the velocity motor, force-limited,
     closes and squeezes)."""
+    _close_until_held(world, CLOSE_SPEED, force_n, CLOSE_TIME)
+    return _grip(world, _squeeze_frames(world), force_n, axis)
+
+
+def _close_until_held(world: BinWorld, speed: float, force_n: float, duration: float) -> None:
+    """Both fingers close at ``speed`` under the force limit ``force_n`` until one object touches
+    both, ``duration`` s at most."""
     import pybullet
 
     c, g = world.client, world.gripper
-    dt = world.settings.dt
     for j in (0, 1):
-        c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-CLOSE_SPEED, force=force_n)
-    for _ in range(int(round(CLOSE_TIME / dt))):
+        c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-speed, force=force_n)
+    for _ in range(int(round(duration / world.settings.dt))):
         world.step()
         if world.held_bodies():
             break
+
+
+def _squeeze_frames(world: BinWorld) -> list[tuple[list, list]]:
+    """Step through the squeeze (the motors keep pushing with their limit); each finger's contact
+    points over its last ``SQUEEZE_AVG`` s."""
+    c, g, dt = world.client, world.gripper, world.settings.dt
     n_sq, n_avg = max(1, int(round(SQUEEZE_TIME / dt))), max(1, int(round(SQUEEZE_AVG / dt)))
     frames: list[tuple[list, list]] = []
     for k in range(n_sq):
         world.step()
         if k >= n_sq - n_avg:
             frames.append((c.getContactPoints(bodyA=g, linkIndexA=0), c.getContactPoints(bodyA=g, linkIndexA=1)))
-    return _grip(world, frames, force_n, axis)
+    return frames
 
 
 def _close_v5(world: BinWorld, force_n: float, axis: np.ndarray, width_mm: float | None) -> tuple[int, Squeeze] | str:
     """Version 5's close, as a servo gripper's position-then-force grasp: each finger moves at
     ``CLOSE_SPEED`` to ``APPROACH_GAP_MM`` outside the seen cross-section ``width_mm`` (or until
     it touches something), closes the rest at ``APPROACH_SPEED`` under the force limit until both
-    touch one object, then squeezes with ``force_n`` under force control (the fingers push with p2
-    whatever else they meet). Version 4's fingers met the part at full speed and knocked light
-    parts out of the grasp. The grip is Bullet's contact forces, as before."""
+    touch one object; the stalled motors then squeeze with their limit ``force_n`` while the
+    physics is solved finely (``SQUEEZE_SUBSTEPS``, ``SQUEEZE_SOLVER_ITERATIONS``). Version 4's
+    fingers met the part at full speed and knocked light parts out of the grasp. The grip is
+    Bullet's contact forces, as before."""
     import pybullet
 
     c, g = world.client, world.gripper
@@ -299,22 +312,12 @@ def _close_v5(world: BinWorld, force_n: float, axis: np.ndarray, width_mm: float
                     fast.discard(j)
             if not fast:
                 break
-    for j in (0, 1):
-        c.setJointMotorControl2(g, j, pybullet.VELOCITY_CONTROL, targetVelocity=-APPROACH_SPEED, force=force_n)
-    for _ in range(int(round(APPROACH_TIME / dt))):
-        world.step()
-        if world.held_bodies():
-            break
+    _close_until_held(world, APPROACH_SPEED, force_n, APPROACH_TIME)
     # the squeeze's contact forces solved finely (the grip is read from them): at the world's
     # step a light part between two motor-driven fingers is never brought to equilibrium (its
     # pads read 0.5 N of a 12 N squeeze on a 10 g cube, and it is squeezed out)
     c.setPhysicsEngineParameter(numSubSteps=SQUEEZE_SUBSTEPS, numSolverIterations=SQUEEZE_SOLVER_ITERATIONS)
-    n_sq, n_avg = max(1, int(round(SQUEEZE_TIME / dt))), max(1, int(round(SQUEEZE_AVG / dt)))
-    frames: list[tuple[list, list]] = []
-    for k in range(n_sq):  # the stalled motor pushes with its limit, p2
-        world.step()
-        if k >= n_sq - n_avg:
-            frames.append((c.getContactPoints(bodyA=g, linkIndexA=0), c.getContactPoints(bodyA=g, linkIndexA=1)))
+    frames = _squeeze_frames(world)
     c.setPhysicsEngineParameter(numSubSteps=0, numSolverIterations=world.settings.solver_iterations)
     return _grip(world, frames, force_n, axis)
 

@@ -157,17 +157,3 @@ def test_v4_a_torsion_overload_turns_the_part_in_the_fingers(tmp_path: Path, ver
         # the bar's long axis (body x) turned from horizontal towards hanging (90 degrees)
         assert tilt < 45.0, tilt  # angle between the bar's axis and the vertical
 
-
-def test_v4_evaluations_are_deterministic_and_say_their_version(tmp_path: Path) -> None:
-    from shared.catalogue import get, write_mesh
-    from shared.evaluation import EvalRequest
-    from worker.sim import evaluate
-    from worker.sim.pipeline import DEFAULT_POINT
-
-    mesh = write_mesh("ring_small", tmp_path)
-    req = EvalRequest(object_name="ring_small", params=DEFAULT_POINT, seed=11,
-                      settings=SimSettings(sim_version=4, attempts=3, n_instances=4))
-    a, b = evaluate(req, get("ring_small"), mesh), evaluate(req, get("ring_small"), mesh)
-    assert a.evaluator == "pybullet/sim-v4"
-    assert [(x.status, x.reason) for x in a.attempts] == [(x.status, x.reason) for x in b.attempts]
-    assert a.score == b.score

@@ -112,17 +112,18 @@ def test_v5_gives_a_long_part_a_bin_it_fits_in(tmp_path: Path) -> None:
         assert sim.world.cell.bin_half_x == BIN_HALF_X
 
 
-def test_v5_evaluations_are_deterministic_and_say_their_version(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("version", "name"), [(4, "ring_small"), (5, "hammer_small")])
+def test_evaluations_are_deterministic_and_say_their_version(tmp_path: Path, version: int, name: str) -> None:
     from shared.catalogue import get, write_mesh
     from shared.evaluation import EvalRequest
     from worker.sim import evaluate
     from worker.sim.pipeline import DEFAULT_POINT
 
-    mesh = write_mesh("hammer_small", tmp_path)
-    req = EvalRequest(object_name="hammer_small", params=DEFAULT_POINT, seed=11,
-                      settings=SimSettings(sim_version=5, attempts=3, n_instances=4))
-    a, b = evaluate(req, get("hammer_small"), mesh), evaluate(req, get("hammer_small"), mesh)
-    assert a.evaluator == "pybullet/sim-v5"
+    mesh = write_mesh(name, tmp_path)
+    req = EvalRequest(object_name=name, params=DEFAULT_POINT, seed=11,
+                      settings=SimSettings(sim_version=version, attempts=3, n_instances=4))
+    a, b = evaluate(req, get(name), mesh), evaluate(req, get(name), mesh)
+    assert a.evaluator == f"pybullet/sim-v{version}"
     assert [(x.status, x.reason) for x in a.attempts] == [(x.status, x.reason) for x in b.attempts]
     assert a.score == b.score
 
