@@ -5,11 +5,11 @@ skips (saying how to install it) and CI fails (``tests.environment.need_chromium
 from __future__ import annotations
 
 import contextlib
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
+from tests import polling
 from tests.environment import need_chromium
 
 T = TypeVar("T")
@@ -45,23 +45,11 @@ def chromium(workdir: Path, width: int = 1200, height: int = 900) -> Iterator[An
 
 
 def wait_for(fn: Callable[[], T | None], timeout_s: float, what: str, poll_s: float = 0.2) -> T:
-    """Poll ``fn`` until it returns something truthy, and return that. A WebDriver error (the page
-    is being replaced by its own refresh) counts as not yet. Fails with ``what`` and the last value
-    seen after ``timeout_s``."""
+    """:func:`tests.polling.wait_for` where a WebDriver error (the page is being replaced by its
+    own refresh) counts as not yet."""
     from selenium.common.exceptions import WebDriverException
 
-    t0, last = time.monotonic(), None
-    while True:
-        try:
-            v = fn()
-            if v:
-                return v
-            last = repr(v)
-        except WebDriverException as e:
-            last = f"{type(e).__name__}: {e.msg}"
-        if time.monotonic() - t0 > timeout_s:
-            raise AssertionError(f"not within {timeout_s:g} s: {what} (last seen: {last})")
-        time.sleep(poll_s)
+    return polling.wait_for(fn, timeout_s, what, poll_s, retry_on=(WebDriverException,))
 
 
 #: the page is loaded and painted: its images (figures) too

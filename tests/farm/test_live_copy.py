@@ -10,7 +10,6 @@ import json
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import duckdb
@@ -20,6 +19,7 @@ from memory import MemoryStore
 from memory.live import live_path
 from shared.protocol_control import ControlClient, StatusRequest, SubmitRequest
 from tests.farm.test_resume import CAMPAIGN, N_EVALS, summary
+from tests.polling import wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 EVALUATOR = "trivial:0.4"  # slow enough that several copies are seen while it runs
@@ -41,13 +41,7 @@ def live_count(live: Path) -> int:
 
 
 def wait_until(fn, timeout_s: float, what: str):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        out = fn()
-        if out:
-            return out
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_for(fn, timeout_s, what, poll_s=0.05)
 
 
 def test_live_copy_backup_and_report_of_a_running_farm_and_resume_from_the_backup(tmp_path: Path) -> None:

@@ -7,13 +7,13 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 from coordinator.demo import LocalFarm, start_worker, stop_process, subprocess_env
 from memory import MemoryStore
 from shared.errors import TransportError
 from shared.protocol_control import ControlClient, ListRequest, QueryRequest, StatusRequest, SubmitRequest
 from shared.transport import free_tcp_endpoint
+from tests import polling
 from tests.farm.campaign_results import summary
 
 CAMPAIGN = """
@@ -41,16 +41,8 @@ def start_coordinator(db, endpoint, log):
 
 
 def wait_for(fn, timeout_s, what):
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout_s:
-        try:
-            out = fn()
-        except TransportError:
-            out = None
-        if out:
-            return out
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
+    """Poll ``fn`` (the coordinator not answering yet counts as not yet)."""
+    return polling.wait_for(fn, timeout_s, what, retry_on=(TransportError,))
 
 
 def ping(ep):
