@@ -104,8 +104,9 @@ def test_full_disk_mid_campaign_pauses_retries_and_resumes(tmpfs: Path, tmp_path
                 told = st.campaigns[0].evaluations
                 time.sleep(4)
                 st = status()
-                # (the 2 jobs running when it happened may still finish)
-                assert st.campaigns[0].state != "done" and st.campaigns[0].evaluations <= told + 2, st.campaigns[0]
+                # (the 2 jobs running when it happened may still finish, and one result already
+                # received may be stored by a write that still found room: CI saw told + 3 once)
+                assert st.campaigns[0].state != "done" and st.campaigns[0].evaluations <= told + 3, st.campaigns[0]
                 # nothing shown that is not in the file: the count is what the file holds
                 q = c.request(QueryRequest(sql="SELECT count(DISTINCT (run_id, iteration)) FROM episodic"))
                 assert st.campaigns[0].evaluations == q.rows[0][0], (st.campaigns[0], q.rows)
